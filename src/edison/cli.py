@@ -1,0 +1,213 @@
+"""The ``edison`` command: train, resume, eval, sweep, report.
+
+Every user error (unknown task or method, p outside [0, 1], an existing output folder, a corrupt
+checkpoint, ...) ends with one ``edison: error: ...`` line that says what to change, and exit
+code 2. Nothing on disk is touched before the input has been checked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """Bad input from the user: printed as one line, exit code 2."""
+
+
+def _tasks() -> None:
+    import edison.tasks  # noqa: F401  (registers the built-in tasks)
+
+
+def _method(args: argparse.Namespace) -> tuple[str, float | None]:
+    from edison.core.meta import check_p, parse_method
+
+    name, p = parse_method(args.method) if ":" in args.method or args.method != "fixed" else ("fixed", None)
+    if args.p is not None:
+        if p is not None and p != args.p:
+            raise UsageError(f"--method {args.method} and --p {args.p} disagree; give p once")
+        check_p(args.p)
+        p = args.p
+    return name, p
+
+
+def _check_out(out: Path, overwrite: bool) -> None:
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise UsageError(f"--out {out} exists and is not a folder; choose another --out")
+    if not any(out.iterdir()):
+        return
+    if not overwrite:
+        raise UsageError(f"--out {out} already exists; pass --resume {out} to continue it, "
+                         "--overwrite to replace it, or choose another --out")
+    if not ((out / "config.json").is_file() or (out / "sweep.json").is_file()):
+        raise UsageError(f"--overwrite refuses to delete {out}: it does not look like an edison run or sweep folder")
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from edison.config import resolve
+    from edison.core.task import make_task
+    from edison.core.trainer import Trainer
+
+    _tasks()
+    if args.resume:
+        if args.task or args.out:
+            raise UsageError("--resume DIR takes its settings from DIR/config.json; drop --task/--out")
+        trainer = Trainer.resume(args.resume, checkpoint=args.checkpoint, progress=not args.quiet)
+        if trainer.env_steps >= trainer.cfg.steps:
+            summary = trainer.finish()
+        else:
+            summary = trainer.run()
+        print(json.dumps(summary, indent=2))
+        return 0
+    if not args.task:
+        raise UsageError("--task is required (or --resume DIR)")
+    if not args.out:
+        raise UsageError("--out DIR is required: the run folder to write")
+    method, p = _method(args)
+    user: dict[str, Any] = {"task": args.task, "method": method, "p": p, "seed": args.seed}
+    if args.steps is not None:
+        user["steps"] = args.steps
+    task_args = dict(_kv(a) for a in args.task_arg)
+    user["task_args"] = task_args
+    try:
+        task = make_task(args.task, **task_args)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    cfg = resolve(getattr(task, "train_defaults", {}), user, args.set)
+    out = Path(args.out)
+    _check_out(out, args.overwrite)
+    if out.exists() and args.overwrite:
+        shutil.rmtree(out)
+    summary = Trainer(cfg, out, task=task, progress=not args.quiet).run()
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _kv(text: str) -> tuple[str, Any]:
+    key, sep, value = text.partition("=")
+    if not sep:
+        raise UsageError(f"--task-arg expects key=value (got {text!r})")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from edison.core.trainer import Trainer
+
+    _tasks()
+    trainer = Trainer.resume(args.dir, checkpoint=args.checkpoint)
+    if args.episodes:
+        from edison.core.evaluate import Evaluator
+
+        trainer.evaluator = Evaluator(trainer.task, args.episodes, trainer.cfg.top_k, trainer.cfg.seed)
+    metrics, design, ranked = trainer.evaluator.evaluate(trainer.policy, trainer.buffer)
+    task = trainer.task
+    out = {
+        "run": str(args.dir),
+        "iteration": trainer.iteration,
+        "env_steps": trainer.env_steps,
+        "episodes": trainer.evaluator.episodes,
+        **metrics,
+        "eval_design": {"description": task.describe_design(design), "design": task.design_to_json(design)},
+        "top_designs": [
+            {"rank": i + 1, "eval_return": r.eval_return, "buffer_value": r.buffer_value,
+             "description": task.describe_design(r.design), "design": task.design_to_json(r.design)}
+            for i, r in enumerate(ranked)
+        ],
+    }
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from edison.sweep import run_sweep
+
+    _tasks()
+    run_sweep(task=args.task, methods=args.methods, seeds=args.seeds, steps=args.steps, out=Path(args.out),
+              jobs=args.jobs, overrides=args.set, task_args=[_kv(a) for a in args.task_arg],
+              overwrite=args.overwrite, threshold=args.threshold, check_out=_check_out)
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from edison.report import write_report
+
+    path = write_report(Path(args.dir), threshold=args.threshold)
+    print(path)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="edison", description="Design and control with reinforcement learning (EDiSon).")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train one run (or --resume one)")
+    t.add_argument("--task", help="task name (tetris, pattern, ...)")
+    t.add_argument("--method", default="edison", help="edison | transform2act | exploit | fixed (with --p) | fixed:P")
+    t.add_argument("--p", type=float, default=None, help="design-from-scratch probability of method fixed")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--steps", type=int, default=None, help="environment steps to train (task default otherwise)")
+    t.add_argument("--out", help="run folder to create")
+    t.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its newest checkpoint")
+    t.add_argument("--checkpoint", help="with --resume/eval: a specific checkpoint file")
+    t.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
+    t.add_argument("--task-arg", action="append", default=[], metavar="KEY=VALUE", help="task constructor argument")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(fn=cmd_train)
+
+    e = sub.add_parser("eval", help="re-evaluate a run's policies and best designs (prints JSON)")
+    e.add_argument("dir")
+    e.add_argument("--checkpoint", help="a specific checkpoint file (default: newest)")
+    e.add_argument("--episodes", type=int, default=None, help="episodes per design (default: the run's)")
+    e.set_defaults(fn=cmd_eval)
+
+    s = sub.add_parser("sweep", help="train every (method, seed) pair and write a report")
+    s.add_argument("--task", required=True)
+    s.add_argument("--methods", default="edison,transform2act,fixed:0.5,exploit")
+    s.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per method")
+    s.add_argument("--steps", type=int, default=None)
+    s.add_argument("--out", required=True)
+    s.add_argument("--jobs", type=int, default=None, help="runs in parallel (default: the core count)")
+    s.add_argument("--threshold", type=float, default=None, help="report steps to reach this eval return")
+    s.add_argument("--overwrite", action="store_true")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    s.add_argument("--task-arg", action="append", default=[], metavar="KEY=VALUE")
+    s.set_defaults(fn=cmd_sweep)
+
+    r = sub.add_parser("report", help="(re)write a sweep's report.md and plots from its runs")
+    r.add_argument("dir")
+    r.add_argument("--threshold", type=float, default=None)
+    r.set_defaults(fn=cmd_report)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from edison.config import ConfigError
+    from edison.core.checkpoint import CheckpointError
+    from edison.core.task import DesignError
+
+    try:
+        return int(args.fn(args) or 0)
+    except (UsageError, ConfigError, CheckpointError, DesignError, ValueError) as e:
+        print(f"edison: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("edison: interrupted; continue with `edison train --resume DIR`", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,81 @@
+"""Deterministic evaluation on the run's own evaluation seeds (never used for training).
+
+- From scratch: the design stage from the null design with mode design actions, then control with
+  mode actions, ``episodes`` episodes per evaluation suite; undiscounted returns averaged.
+- Top-k: the ``k`` highest-valued buffered designs, each controlled for ``episodes`` episodes on
+  the headline suite; ``top1_return`` is the best of their mean returns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from edison.core.buffer import DesignBuffer
+from edison.core.rollout import design_deterministic, run_episodes
+from edison.core.task import ControlEnv, DesignTask, Policy
+
+
+def eval_seeds(seed: int, episodes: int) -> list[int]:
+    """The fixed evaluation seeds of a run (the same at every evaluation, apart from training's)."""
+    rng = np.random.default_rng([seed, 104_729])
+    return [int(s) for s in rng.integers(0, 2**31 - 1, size=episodes)]
+
+
+@dataclass
+class RankedDesign:
+    design: Any
+    key: Any
+    buffer_value: float
+    eval_return: float
+
+
+class Evaluator:
+    """Holds one control env per suite so repeated evaluations do not rebuild them."""
+
+    def __init__(self, task: DesignTask, episodes: int, top_k: int, seed: int):
+        self.task, self.episodes, self.top_k = task, episodes, top_k
+        self.seeds = eval_seeds(seed, episodes)
+        self.suites = task.eval_suites()
+        self._envs: dict[str, ControlEnv] = {}
+
+    def _env(self, suite: str, n: int) -> ControlEnv:
+        env = self._envs.get(suite)
+        if env is None or env.num_envs < n:
+            env = self._envs[suite] = self.task.make_control_env(n, suite)
+        return env
+
+    def design_returns(self, policy: Policy, designs: list[Any], suite: str | None = None) -> np.ndarray:
+        """Mean deterministic return of each design on a suite (default: the headline one)."""
+        suite = suite or self.suites[0]
+        n = len(designs) * self.episodes
+        env = self._env(suite, min(n, max(self.episodes, self.top_k * self.episodes)))
+        rets = run_episodes(self.task, env, policy, [d for d in designs for _ in self.seeds],
+                            self.seeds * len(designs))
+        return rets.reshape(len(designs), self.episodes).mean(axis=1)
+
+    def from_scratch(self, policy: Policy) -> tuple[Any, dict[str, float]]:
+        design = design_deterministic(self.task, policy, [self.task.null_design()])[0]
+        out = {}
+        for i, suite in enumerate(self.suites):
+            r = float(self.design_returns(policy, [design], suite)[0])
+            if i == 0:
+                out["eval_return"] = r
+            if suite != "eval":
+                out[f"eval_{suite}"] = r
+        return design, out
+
+    def top(self, policy: Policy, buffer: DesignBuffer) -> list[RankedDesign]:
+        entries = buffer.top(self.top_k)
+        rets = self.design_returns(policy, [e.design for e in entries])
+        ranked = [RankedDesign(e.design, e.key, e.value, float(r)) for e, r in zip(entries, rets)]
+        return sorted(ranked, key=lambda r: -r.eval_return)
+
+    def evaluate(self, policy: Policy, buffer: DesignBuffer) -> tuple[dict[str, float], Any, list[RankedDesign]]:
+        design, metrics = self.from_scratch(policy)
+        ranked = self.top(policy, buffer)
+        metrics["top1_return"] = ranked[0].eval_return
+        metrics["topk_mean"] = float(np.mean([r.eval_return for r in ranked]))
+        return metrics, design, ranked

@@ -1,0 +1,179 @@
+"""PPO over whole design+control trajectories: GAE, the clipped loss, and the update step.
+
+A batch is a flat sequence of transitions, trajectory after trajectory, each trajectory being
+its design steps (reward 0) followed by its control steps. GAE runs back through both stages:
+the last design step bootstraps from the value of the first control state, so the control
+return is the design policy's learning signal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping, NamedTuple
+
+import numpy as np
+import torch
+
+
+def gae(
+    rewards: np.ndarray,
+    values: np.ndarray,
+    next_values: np.ndarray,
+    terminated: np.ndarray,
+    ends: np.ndarray,
+    gamma: float,
+    lam: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Generalised advantage estimation on a flat sequence of transitions (pure).
+
+    ``next_values[t]`` is V(s_{t+1}): the value of the next transition's state inside a
+    trajectory, the value of the final observation where the episode was truncated, anything
+    where it terminated (it is ignored there). ``terminated[t]`` stops bootstrapping;
+    ``ends[t]`` (terminated or truncated) stops the advantage recursion. Returns
+    ``(advantages, returns)`` with ``returns = advantages + values``.
+    """
+    rewards = np.asarray(rewards, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    not_term = 1.0 - np.asarray(terminated, dtype=np.float64)
+    not_end = 1.0 - np.asarray(ends, dtype=np.float64)
+    deltas = rewards + gamma * not_term * np.asarray(next_values, dtype=np.float64) - values
+    adv = np.zeros_like(deltas)
+    last = 0.0
+    for t in range(len(deltas) - 1, -1, -1):
+        last = deltas[t] + gamma * lam * not_end[t] * last
+        adv[t] = last
+    return adv, adv + values
+
+
+class LossStats(NamedTuple):
+    policy_loss: torch.Tensor
+    value_loss: torch.Tensor
+    entropy: torch.Tensor
+    approx_kl: torch.Tensor
+    clip_frac: torch.Tensor
+
+
+def ppo_loss(
+    logp: torch.Tensor,
+    old_logp: torch.Tensor,
+    adv: torch.Tensor,
+    value: torch.Tensor,
+    returns: torch.Tensor,
+    entropy: torch.Tensor,
+    clip: float,
+    vf_coef: float,
+    ent_coef: float,
+) -> tuple[torch.Tensor, LossStats]:
+    """The clipped surrogate + value loss − entropy bonus (pure function of tensors)."""
+    log_ratio = logp - old_logp
+    ratio = log_ratio.exp()
+    surrogate = torch.min(ratio * adv, ratio.clamp(1.0 - clip, 1.0 + clip) * adv)
+    policy_loss = -surrogate.mean()
+    value_loss = 0.5 * (value - returns).pow(2).mean()
+    ent = entropy.mean()
+    loss = policy_loss + vf_coef * value_loss - ent_coef * ent
+    with torch.no_grad():
+        approx_kl = ((ratio - 1.0) - log_ratio).mean()  # the low-variance k3 estimator
+        clip_frac = ((ratio - 1.0).abs() > clip).float().mean()
+    return loss, LossStats(policy_loss.detach(), value_loss.detach(), ent.detach(), approx_kl, clip_frac)
+
+
+def explained_variance(pred: np.ndarray, target: np.ndarray) -> float:
+    var = np.var(target)
+    return float("nan") if var < 1e-12 else float(1.0 - np.var(target - pred) / var)
+
+
+@dataclass
+class PPOSettings:
+    epochs: int
+    minibatch: int
+    clip: float
+    vf_coef: float
+    ent_coef: float
+    max_grad_norm: float
+    target_kl: float | None = None
+
+
+class StageBatch(NamedTuple):
+    """Everything PPO needs of one stage, as torch tensors indexed by the stage's own ids."""
+
+    obs: dict[str, torch.Tensor]
+    actions: torch.Tensor
+
+
+def _take(obs: Mapping[str, torch.Tensor], idx: torch.Tensor) -> dict[str, torch.Tensor]:
+    return {k: v[idx] for k, v in obs.items()}
+
+
+def ppo_update(
+    policy: Any,
+    optimizer: torch.optim.Optimizer,
+    stages: dict[str, StageBatch],
+    stage_of: np.ndarray,
+    index_in_stage: np.ndarray,
+    old_logp: np.ndarray,
+    advantages: np.ndarray,
+    returns: np.ndarray,
+    values: np.ndarray,
+    settings: PPOSettings,
+    rng: np.random.Generator,
+) -> dict[str, float]:
+    """Epochs of minibatch PPO over a flat batch whose transitions come from several stages.
+
+    ``stage_of[i]`` names the stage of transition ``i`` (an index into ``list(stages)``) and
+    ``index_in_stage[i]`` its row in that stage's tensors. Advantages are normalised over the
+    whole batch. Returns averaged statistics (approx-KL, clip fraction, entropy, losses,
+    explained variance, gradient norm).
+    """
+    names = list(stages)
+    n = len(old_logp)
+    adv_n = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    t_old_logp = torch.as_tensor(old_logp, dtype=torch.float32)
+    t_adv = torch.as_tensor(adv_n, dtype=torch.float32)
+    t_ret = torch.as_tensor(returns, dtype=torch.float32)
+    groups = [list(g["params"]) for g in optimizer.param_groups]
+    sums: dict[str, float] = {}
+    count = 0
+    stop = False
+    for _ in range(settings.epochs):
+        perm = rng.permutation(n)
+        for start in range(0, n, settings.minibatch):
+            mb = perm[start : start + settings.minibatch]
+            parts_logp, parts_ent, parts_v, parts_ids = [], [], [], []
+            for s, name in enumerate(names):
+                sel = mb[stage_of[mb] == s]
+                if sel.size == 0:
+                    continue
+                rows = torch.as_tensor(index_in_stage[sel])
+                st = stages[name]
+                lp, ent, v = policy.evaluate(name, _take(st.obs, rows), st.actions[rows])
+                parts_logp.append(lp)
+                parts_ent.append(ent)
+                parts_v.append(v)
+                parts_ids.append(sel)
+            ids = torch.as_tensor(np.concatenate(parts_ids))
+            loss, stats = ppo_loss(
+                torch.cat(parts_logp), t_old_logp[ids], t_adv[ids], torch.cat(parts_v), t_ret[ids],
+                torch.cat(parts_ent), settings.clip, settings.vf_coef, settings.ent_coef,
+            )
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            # Actors and critics share no weights; each parameter group (actors, critics) is
+            # clipped on its own so large value gradients never shrink the policy's step.
+            grad_norm = torch.nn.utils.clip_grad_norm_(groups[0], settings.max_grad_norm)
+            for g in groups[1:]:
+                torch.nn.utils.clip_grad_norm_(g, settings.max_grad_norm)
+            optimizer.step()
+            for k, v in stats._asdict().items():
+                sums[k] = sums.get(k, 0.0) + float(v)
+            sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(grad_norm)
+            count += 1
+            if settings.target_kl is not None and float(stats.approx_kl) > settings.target_kl:
+                stop = True
+                break
+        if stop:
+            break
+    out = {k: v / max(count, 1) for k, v in sums.items()}
+    out["explained_variance"] = explained_variance(values, returns)
+    out["minibatches"] = float(count)
+    return out

@@ -1,0 +1,250 @@
+"""Collecting whole design+control trajectories over a vectorised control environment.
+
+Each env slot runs trajectories one after another. A trajectory starts when the scheduler picks
+an arm and a starting design; the ``design_steps`` design steps of all slots starting at the same
+moment run as one batched policy call per step; then the control episode runs, one batched policy
+call per tick for all active slots. When the episode ends, ``(design, G)`` goes to the buffer and
+the bandits. New trajectories start until ``batch_size`` steps (design steps included) have been
+collected; running ones are always finished, so a batch holds whole trajectories only and no
+environment state survives an iteration (which keeps checkpoints small and resumes exact).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from edison.core.meta import SCRATCH, DesignScheduler
+from edison.core.task import ControlEnv, DesignTask, Obs, Policy
+
+STAGES = ("design", "control")
+
+
+def cat_obs(chunks: list[Obs]) -> Obs:
+    """Concatenate batched observation dicts along the batch dimension."""
+    if not chunks:
+        return {}
+    return {k: np.concatenate([c[k] for c in chunks], axis=0) for k in chunks[0]}
+
+
+class _StageStore:
+    def __init__(self) -> None:
+        self.obs: list[Obs] = []
+        self.actions: list[np.ndarray] = []
+        self.size = 0
+
+    def add(self, obs: Obs, actions: np.ndarray) -> np.ndarray:
+        n = len(actions)
+        self.obs.append(obs)
+        self.actions.append(np.asarray(actions))
+        ids = np.arange(self.size, self.size + n)
+        self.size += n
+        return ids
+
+
+@dataclass
+class TrajectoryInfo:
+    arm: int
+    start_key: Any
+    design: Any
+    key: Any  # canonical key of the finished design
+    ret: float
+    length: int  # steps including design steps
+    outcome: str  # what the buffer did with the design
+
+
+class RolloutBatch(NamedTuple):
+    """A batch of whole trajectories, flattened trajectory after trajectory."""
+
+    stage_obs: dict[str, Obs]
+    stage_actions: dict[str, np.ndarray]
+    stage_of: np.ndarray  # int [n]: index into STAGES
+    index_in_stage: np.ndarray  # int [n]
+    rewards: np.ndarray
+    values: np.ndarray
+    next_values: np.ndarray
+    terminated: np.ndarray
+    ends: np.ndarray
+    logp: np.ndarray
+    trajectories: list[TrajectoryInfo]
+    env_steps: int
+
+
+@dataclass
+class _Running:
+    arm: int
+    start_key: Any
+    design: Any = None
+    ids: list[int] = field(default_factory=list)
+    ret: float = 0.0
+    outcome: str = ""
+
+
+def collect(
+    task: DesignTask,
+    env: ControlEnv,
+    policy: Policy,
+    scheduler: DesignScheduler,
+    batch_size: int,
+    rng: np.random.Generator,
+    torch_gen: Any,
+) -> RolloutBatch:
+    """Run trajectories until at least ``batch_size`` steps are collected; finish all of them."""
+    stores = {s: _StageStore() for s in STAGES}
+    # Per transition (global id in creation order): stage, row in stage, and scalars.
+    g_stage: list[int] = []
+    g_row: list[int] = []
+    g_reward: list[float] = []
+    g_value: list[float] = []
+    g_logp: list[float] = []
+    g_term: list[bool] = []
+    g_end: list[bool] = []
+    boot: dict[int, float] = {}
+
+    def add(stage: int, obs: Obs, actions, logp, values, rewards=None, term=None, end=None) -> np.ndarray:
+        rows = stores[STAGES[stage]].add(obs, actions)
+        start = len(g_stage)
+        n = len(rows)
+        g_stage.extend([stage] * n)
+        g_row.extend(rows.tolist())
+        g_logp.extend(np.asarray(logp, dtype=np.float64).tolist())
+        g_value.extend(np.asarray(values, dtype=np.float64).tolist())
+        g_reward.extend([0.0] * n if rewards is None else np.asarray(rewards, dtype=np.float64).tolist())
+        g_term.extend([False] * n if term is None else np.asarray(term, dtype=bool).tolist())
+        g_end.extend([False] * n if end is None else np.asarray(end, dtype=bool).tolist())
+        return np.arange(start, start + n)
+
+    running: list[_Running | None] = [None] * env.num_envs
+    finished: list[tuple[_Running, int]] = []
+    steps = 0
+
+    def start(slots: np.ndarray) -> None:
+        nonlocal steps
+        if slots.size == 0:
+            return
+        designs = []
+        for s in slots:
+            arm, d0 = scheduler.choose(rng)
+            running[s] = _Running(arm, task.design_key(d0))
+            designs.append(d0)
+        for t in range(task.design_steps):
+            obs = task.design_observe(designs, t)
+            actions, logp, values = policy.act("design", obs, False, torch_gen)
+            ids = add(0, obs, actions, logp, values)
+            for j, s in enumerate(slots):
+                running[s].ids.append(int(ids[j]))
+            designs = task.design_apply(designs, t, actions)
+        for j, s in enumerate(slots):
+            running[s].design = designs[j]
+        seeds = rng.integers(0, 2**31 - 1, size=len(slots))
+        env.reset(slots, designs, [int(x) for x in seeds])
+        steps += task.design_steps * len(slots)
+
+    active = np.ones(env.num_envs, dtype=bool)
+    start(np.arange(env.num_envs))
+    while active.any():
+        slots = np.flatnonzero(active)
+        obs = env.observe(slots)
+        actions, logp, values = policy.act("control", obs, False, torch_gen)
+        res = env.step(slots, actions)
+        done = res.terminated | res.truncated
+        ids = add(1, obs, actions, logp, values, res.reward, res.terminated, done)
+        steps += len(slots)
+        for j, s in enumerate(slots):
+            running[s].ids.append(int(ids[j]))
+            running[s].ret += float(res.reward[j])
+        cut = res.truncated & ~res.terminated
+        if cut.any():
+            # Time limit: bootstrap from the value of the final observation.
+            final_v = policy.value("control", env.observe(slots[cut]))
+            for i, v in zip(ids[cut], final_v):
+                boot[int(i)] = float(v)
+        ended = slots[done]
+        for s in ended:
+            r = running[s]
+            outcome = scheduler.record(r.arm, r.design, r.ret)
+            finished.append((r, len(r.ids)))
+            r.outcome = outcome
+            running[s] = None
+        if ended.size:
+            if steps < batch_size:
+                start(ended)
+            else:
+                active[ended] = False
+
+    order = np.fromiter((i for r, _ in finished for i in r.ids), dtype=np.int64)
+    stage_arr = np.asarray(g_stage, dtype=np.int64)[order]
+    values = np.asarray(g_value)[order]
+    ends = np.asarray(g_end, dtype=bool)[order]
+    terminated = np.asarray(g_term, dtype=bool)[order]
+    next_values = np.zeros_like(values)
+    next_values[:-1] = values[1:]  # inside a trajectory the next transition is the next state
+    boot_v = np.array([boot.get(int(i), 0.0) for i in order])
+    next_values = np.where(ends, boot_v, next_values)
+    trajectories = [
+        TrajectoryInfo(r.arm, r.start_key, r.design, task.design_key(r.design), r.ret, n, r.outcome)
+        for r, n in finished
+    ]
+    return RolloutBatch(
+        stage_obs={s: cat_obs(stores[s].obs) for s in STAGES},
+        stage_actions={s: np.concatenate(stores[s].actions) if stores[s].actions else np.zeros(0) for s in STAGES},
+        stage_of=stage_arr,
+        index_in_stage=np.asarray(g_row, dtype=np.int64)[order],
+        rewards=np.asarray(g_reward)[order],
+        values=values,
+        next_values=next_values,
+        terminated=terminated,
+        ends=ends,
+        logp=np.asarray(g_logp)[order],
+        trajectories=trajectories,
+        env_steps=steps,
+    )
+
+
+def batch_stats(batch: RolloutBatch) -> dict[str, float]:
+    rets = np.array([t.ret for t in batch.trajectories])
+    scratch = np.array([t.arm == SCRATCH for t in batch.trajectories])
+    return {
+        "train_return": float(rets.mean()),
+        "train_return_max": float(rets.max()),
+        "trajectories": float(len(rets)),
+        "frac_scratch": float(scratch.mean()),
+        "unique_designs": float(len({t.key for t in batch.trajectories})),
+    }
+
+
+def run_episodes(
+    task: DesignTask,
+    env: ControlEnv,
+    policy: Policy,
+    designs: list[Any],
+    seeds: list[int],
+    torch_gen: Any = None,
+) -> np.ndarray:
+    """Deterministic control (mode actions) of ``designs[i]`` with seed ``seeds[i]``; returns the
+    undiscounted returns. Runs in waves of ``env.num_envs`` slots."""
+    returns = np.zeros(len(designs))
+    for lo in range(0, len(designs), env.num_envs):
+        hi = min(lo + env.num_envs, len(designs))
+        slots = np.arange(hi - lo)
+        env.reset(slots, designs[lo:hi], seeds[lo:hi])
+        active = np.ones(hi - lo, dtype=bool)
+        while active.any():
+            s = np.flatnonzero(active)
+            actions, _, _ = policy.act("control", env.observe(s), True, torch_gen)
+            res = env.step(s, actions)
+            returns[lo + s] += res.reward
+            active[s[res.terminated | res.truncated]] = False
+    return returns
+
+
+def design_deterministic(task: DesignTask, policy: Policy, starts: list[Any]) -> list[Any]:
+    """Run the design stage with mode actions from each starting design."""
+    designs = list(starts)
+    for t in range(task.design_steps):
+        actions, _, _ = policy.act("design", task.design_observe(designs, t), True, None)
+        designs = task.design_apply(designs, t, actions)
+    return designs

@@ -1,0 +1,181 @@
+"""The design-task interface: everything a design problem provides to edison.
+
+A design problem has two stages, both learned from one trajectory:
+
+1. **Design stage** — ``design_steps`` steps. Each step the design policy sees
+   ``design_observe(designs, t)`` and returns one action per design; the task applies it with
+   ``design_apply``. Design actions *modify* a design (and include a no-op), so the same policy
+   designs from scratch (starting at ``null_design()``) and refines a design taken from the
+   design buffer.
+2. **Control stage** — the finished design is operated in a vectorised control environment
+   (:class:`ControlEnv`) until the episode terminates or is truncated.
+
+Observations are *batched dicts of numpy arrays* (:data:`Obs`): every array has the batch as its
+leading dimension. The policy, which the task builds with ``make_policy``, is the only consumer
+that needs to know what the keys mean; the core only concatenates and indexes them.
+
+The core never imports a task; tasks import this module. See ``docs/tasks.md`` for a worked
+example and ``examples/`` for a complete small task.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, Callable, Hashable, Mapping, Protocol, Sequence
+
+import numpy as np
+
+Obs = dict[str, np.ndarray]
+"""A batch of observations: arrays that share their leading (batch) dimension."""
+
+Design = Any
+"""A design. Any Python object the task understands; it must round-trip through
+``design_to_json`` / ``design_from_json`` and must not be mutated in place by the task."""
+
+
+class DesignError(ValueError):
+    """Raised by a task for a design (or design file) it cannot accept; the message says why."""
+
+
+@dataclass
+class StepResult:
+    """What :meth:`ControlEnv.step` returns for the stepped envs (arrays of the stepped batch)."""
+
+    reward: np.ndarray  # float64 [B]
+    terminated: np.ndarray  # bool [B]: a true end of the episode (no bootstrapping)
+    truncated: np.ndarray  # bool [B]: cut by a time limit (bootstrap from the final observation)
+    info: dict[str, np.ndarray] = field(default_factory=dict)  # named reward terms etc., each [B]
+
+
+class ControlEnv(ABC):
+    """A vectorised control environment with ``num_envs`` independent slots.
+
+    Every slot holds its own design. The rollout resets chosen slots with a design and a seed,
+    then steps any subset of slots; there is no automatic reset. All randomness of a slot comes
+    from the seed given at its reset, so trajectories are reproducible.
+    """
+
+    num_envs: int
+
+    @abstractmethod
+    def reset(self, slots: np.ndarray, designs: Sequence[Design], seeds: Sequence[int]) -> None:
+        """Start a new episode in each slot of ``slots`` with the matching design and seed."""
+
+    @abstractmethod
+    def observe(self, slots: np.ndarray) -> Obs:
+        """Observations of the given slots (also valid right after a slot's episode ended)."""
+
+    @abstractmethod
+    def step(self, slots: np.ndarray, actions: np.ndarray) -> StepResult:
+        """Apply one action per slot in ``slots`` (``actions[i]`` goes to ``slots[i]``)."""
+
+
+class Policy(Protocol):
+    """What the core needs of a policy (design heads, control heads and critic together).
+
+    ``stage`` is ``"design"`` or ``"control"``. Implementations are ``torch.nn.Module``\\ s.
+    """
+
+    def act(
+        self, stage: str, obs: Obs, deterministic: bool, generator: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sample (or take the mode of) actions: returns ``(actions, log_prob, value)``."""
+
+    def value(self, stage: str, obs: Obs) -> np.ndarray:
+        """Critic values of a batch of observations."""
+
+    def evaluate(self, stage: str, obs: Mapping[str, Any], actions: Any) -> tuple[Any, Any, Any]:
+        """Torch tensors ``(log_prob, entropy, value)`` for given observations and actions."""
+
+    def actor_parameters(self) -> list:
+        """Parameters of the design and control actors (one optimiser group)."""
+
+    def critic_parameters(self) -> list:
+        """Parameters of the critic(s) (a second optimiser group, with its own learning rate)."""
+
+
+class DesignTask(ABC):
+    """A design problem. Subclass it, or write any object with these members."""
+
+    name: str = "task"
+    design_steps: int = 1
+    #: Default training settings for this task (overridable by the user), e.g. ``{"gamma": 0.99}``.
+    train_defaults: dict[str, Any] = {}
+
+    # -- designs ---------------------------------------------------------------------------
+    @abstractmethod
+    def null_design(self) -> Design:
+        """The design that "design from scratch" starts from."""
+
+    @abstractmethod
+    def design_key(self, design: Design) -> Hashable:
+        """Canonical key: two designs with the same key are the same design to the buffer."""
+
+    @abstractmethod
+    def design_observe(self, designs: Sequence[Design], step: int) -> Obs:
+        """Design-stage observations of a batch of designs at design step ``step``."""
+
+    @abstractmethod
+    def design_apply(self, designs: Sequence[Design], step: int, actions: np.ndarray) -> list[Design]:
+        """Apply one design action per design; returns new designs (inputs untouched)."""
+
+    # -- control ---------------------------------------------------------------------------
+    @abstractmethod
+    def make_control_env(self, num_envs: int, suite: str = "train") -> ControlEnv:
+        """A vectorised control environment with ``num_envs`` slots. ``suite`` is ``"train"``
+        during training or one of :meth:`eval_suites` during evaluation."""
+
+    # -- policies ----------------------------------------------------------------------------
+    @abstractmethod
+    def make_policy(self, hidden: Sequence[int], seed: int) -> Policy:
+        """The policy (design + control heads and critics) suited to this task's observations."""
+
+    # -- files and pictures ------------------------------------------------------------------
+    @abstractmethod
+    def design_to_json(self, design: Design) -> Any:
+        """A JSON-serialisable form of the design."""
+
+    @abstractmethod
+    def design_from_json(self, data: Any) -> Design:
+        """Inverse of :meth:`design_to_json`; raises :class:`DesignError` on bad input."""
+
+    @abstractmethod
+    def render_design(self, design: Design) -> np.ndarray:
+        """A picture of the design: ``uint8`` array ``[H, W, 3]``."""
+
+    def describe_design(self, design: Design) -> str:
+        """A short human-readable description (used in reports)."""
+        return str(self.design_key(design))
+
+    # -- evaluation ---------------------------------------------------------------------------
+    def eval_suites(self) -> list[str]:
+        """Names of the evaluation conditions, headline first. Each is passed to
+        :meth:`make_control_env` as ``suite``; tasks with held-out conditions (targets never seen
+        in training, say) list them after the headline one."""
+        return ["eval"]
+
+
+TaskFactory = Callable[..., DesignTask]
+_REGISTRY: dict[str, TaskFactory] = {}
+
+
+def register_task(name: str, factory: TaskFactory) -> None:
+    """Make a task available to the trainer and the CLI under ``name``."""
+    if not name or not name.replace("_", "").replace("-", "").isalnum():
+        raise ValueError(f"task name {name!r} must be alphanumeric (with - or _)")
+    _REGISTRY[name] = factory
+
+
+def task_names() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def make_task(name: str, **kwargs: Any) -> DesignTask:
+    """Build a registered task; unknown names and bad arguments raise ``ValueError``."""
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown task {name!r}; choose one of: {', '.join(task_names())}")
+    try:
+        return _REGISTRY[name](**kwargs)
+    except TypeError as err:
+        raise ValueError(f"bad arguments for task {name!r}: {err}") from err

@@ -1,0 +1,367 @@
+"""The training loop: the paper's Algorithm 3, top to bottom.
+
+    for each iteration:
+        collect whole trajectories until the batch is full; per trajectory
+            the meta-controller picks an arm: design from scratch (d_null) or from a buffered design,
+            the design policy runs the design steps, the control policy the control episode,
+            (d_T, G) goes into the design buffer, (arm, G) into the bandits
+        GAE through design and control steps; PPO updates both policies and the critics
+        evaluate deterministically (from scratch, and the top-k buffered designs)
+        log metrics; checkpoint everything needed to continue exactly
+
+A run lives in a folder: ``config.json``, ``metrics.csv``, ``tb/`` (TensorBoard), ``checkpoints/``,
+``designs/`` (best designs, JSON + PNG), ``summary.json``, ``curves.png``, ``train.log``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from edison.config import Config, ConfigError
+from edison.core.bandit import BanditPopulation
+from edison.core.buffer import DesignBuffer
+from edison.core.checkpoint import (
+    CheckpointError,
+    atomic_write_json,
+    atomic_write_text,
+    list_checkpoints,
+    load_checkpoint,
+    save_checkpoint,
+)
+from edison.core.evaluate import Evaluator, RankedDesign
+from edison.core.meta import DesignScheduler
+from edison.core.ppo import PPOSettings, StageBatch, gae, ppo_update
+from edison.core.rollout import STAGES, batch_stats, collect
+from edison.core.task import DesignTask, make_task
+
+PPO_STATS = ["policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac", "explained_variance", "grad_norm"]
+#: Columns whose values depend on the machine's speed; everything else is reproducible by seed.
+TIMING_COLUMNS = ["wall_s", "env_steps_per_s", "sample_s", "update_s", "eval_s"]
+
+
+def _rng_state(rng: np.random.Generator) -> dict:
+    return rng.bit_generator.state
+
+
+def _set_rng_state(rng: np.random.Generator, state: dict) -> None:
+    rng.bit_generator.state = state
+
+
+def _fmt(v: Any) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return ""
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+class Trainer:
+    """One training run. ``Trainer(config, run_dir).run()`` trains and writes the run folder."""
+
+    def __init__(self, config: Config, run_dir: str | Path, task: DesignTask | None = None, progress: bool = False):
+        self.cfg = config.validate()
+        self.run_dir = Path(run_dir)
+        self.progress = progress
+        if task is None:
+            try:
+                task = make_task(config.task, **config.task_args)
+            except ValueError as e:
+                raise ConfigError(str(e)) from None
+        self.task = task
+        cfg = self.cfg
+        torch.set_num_threads(cfg.torch_threads)
+        self.policy = task.make_policy(cfg.hidden, cfg.seed)
+        self.optimizer = torch.optim.Adam(
+            [
+                {"params": self.policy.actor_parameters(), "lr": cfg.lr},
+                {"params": self.policy.critic_parameters(), "lr": cfg.critic_lr},
+            ],
+            eps=1e-5,
+        )
+        self.buffer = DesignBuffer(cfg.buffer_size, cfg.buffer_temperature, cfg.buffer_ema, task.design_key)
+        self.buffer.insert(task.null_design(), 0.0)  # B <- {(d_null, 0)}
+        self.bandits = BanditPopulation(cfg.bandits, cfg.bandit_window, np.random.default_rng([cfg.seed, 2]))
+        self.scheduler = DesignScheduler(cfg.method, cfg.p, self.buffer, self.bandits, task.null_design())
+        self.rng = np.random.default_rng([cfg.seed, 0])  # trajectories: arms, buffer draws, env seeds
+        self.ppo_rng = np.random.default_rng([cfg.seed, 1])  # minibatch order
+        self.torch_gen = torch.Generator().manual_seed(cfg.seed)  # action sampling
+        self.env = task.make_control_env(cfg.num_envs, "train")
+        self.evaluator = Evaluator(task, cfg.eval_episodes, cfg.top_k, cfg.seed)
+        self.settings = PPOSettings(cfg.epochs, cfg.minibatch, cfg.clip, cfg.vf_coef, cfg.ent_coef,
+                                    cfg.max_grad_norm, cfg.target_kl)
+        self.iteration = 0
+        self.env_steps = 0
+        self.times = {"wall_s": 0.0, "sample_s": 0.0, "update_s": 0.0, "eval_s": 0.0}
+        self.metrics: list[dict[str, Any]] = []
+        self.ranked: list[RankedDesign] = []
+        self.eval_design: Any = None
+        self.columns = self._columns()
+        self._writer = None
+        self.log = logging.getLogger(f"edison.run.{id(self)}")
+
+    # -- the loop ------------------------------------------------------------------------------
+    def run(self, stop_after: int | None = None) -> dict[str, Any] | None:
+        """Train until ``steps``; returns the summary. ``stop_after`` stops (as if interrupted)
+        after that many iterations in total, leaving a checkpoint, and returns None."""
+        self._open_outputs()
+        cfg = self.cfg
+        bar = self._progress_bar()
+        try:
+            while self.env_steps < cfg.steps:
+                self.iteration += 1
+                t0 = time.perf_counter()
+                batch = collect(self.task, self.env, self.policy, self.scheduler, cfg.batch_size, self.rng,
+                                self.torch_gen)
+                t1 = time.perf_counter()
+                adv, returns = gae(batch.rewards, batch.values, batch.next_values, batch.terminated, batch.ends,
+                                   cfg.gamma, cfg.lam)
+                stages = {
+                    s: StageBatch(
+                        {k: torch.as_tensor(v) for k, v in batch.stage_obs[s].items()},
+                        torch.as_tensor(batch.stage_actions[s]),
+                    )
+                    for s in STAGES
+                }
+                ppo = ppo_update(self.policy, self.optimizer, stages, batch.stage_of, batch.index_in_stage,
+                                 batch.logp, adv, returns, batch.values, self.settings, self.ppo_rng)
+                t2 = time.perf_counter()
+                self.env_steps += batch.env_steps
+                final = self.env_steps >= cfg.steps
+                row: dict[str, Any] = {"iteration": self.iteration, "env_steps": self.env_steps}
+                row.update(batch_stats(batch))
+                row.update({k: ppo.get(k, float("nan")) for k in PPO_STATS})
+                row.update(self.bandits.stats() if cfg.method == "edison" else {})
+                row["p"] = self.scheduler.p
+                row["buffer_size"] = len(self.buffer)
+                row["buffer_best_value"] = float(self.buffer.values().max())
+                if self.iteration % cfg.eval_every == 0 or final:
+                    ev, self.eval_design, self.ranked = self.evaluator.evaluate(self.policy, self.buffer)
+                    row.update(ev)
+                t3 = time.perf_counter()
+                self.times["sample_s"] += t1 - t0
+                self.times["update_s"] += t2 - t1
+                self.times["eval_s"] += t3 - t2
+                self.times["wall_s"] += t3 - t0
+                row.update({"wall_s": self.times["wall_s"], "sample_s": t1 - t0, "update_s": t2 - t1,
+                            "eval_s": t3 - t2, "env_steps_per_s": batch.env_steps / max(t2 - t0, 1e-9)})
+                self._log_row(row)
+                if bar is not None:
+                    bar.update(batch.env_steps)
+                    bar.set_postfix_str(self._postfix(row), refresh=False)
+                if self.iteration % cfg.checkpoint_every == 0 or final:
+                    self.checkpoint()
+                if stop_after is not None and self.iteration >= stop_after and not final:
+                    if self.iteration % cfg.checkpoint_every != 0:
+                        self.checkpoint()
+                    return None
+        finally:
+            if bar is not None:
+                bar.close()
+            self._close_outputs()
+        return self.finish()
+
+    # -- outputs -------------------------------------------------------------------------------
+    def _columns(self) -> list[str]:
+        evals = ["eval_return"] + [f"eval_{s}" for s in self.task.eval_suites() if s != "eval"]
+        bandit = ["arm0_count", "arm1_count", "arm0_value", "arm1_value"] if self.cfg.method == "edison" else []
+        return (["iteration", "env_steps", "wall_s", "env_steps_per_s", "train_return", "train_return_max"]
+                + evals + ["top1_return", "topk_mean", "p", "frac_scratch", "buffer_size", "buffer_best_value",
+                           "trajectories", "unique_designs"] + PPO_STATS + bandit + ["sample_s", "update_s", "eval_s"])
+
+    def _open_outputs(self) -> None:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(self.run_dir / "config.json", self.cfg.to_json())
+        handler = logging.FileHandler(self.run_dir / "train.log")
+        handler.setFormatter(logging.Formatter("%(asctime)s %(message)s"))
+        self.log.handlers = [handler]
+        self.log.setLevel(logging.INFO)
+        self.log.propagate = False
+        try:
+            from tensorboardX import SummaryWriter
+
+            self._writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.env_steps + 1 if self.env_steps else None)
+        except ImportError:  # TensorBoard logging is optional
+            self._writer = None
+        self.log.info("start at iteration %d (%d env steps): %s", self.iteration, self.env_steps,
+                      json.dumps(self.cfg.to_json()))
+
+    def _close_outputs(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+        for h in self.log.handlers:
+            h.close()
+        self.log.handlers = []
+
+    def _log_row(self, row: dict[str, Any]) -> None:
+        self.metrics.append(row)
+        self._write_csv()
+        if self._writer is not None:
+            for k, v in row.items():
+                if k != "iteration" and isinstance(v, (int, float)) and not (isinstance(v, float) and math.isnan(v)):
+                    self._writer.add_scalar(f"edison/{k}", v, global_step=self.env_steps)
+        self.log.info("iter %d steps %d train %.3f eval %s top1 %s p %.3f", row["iteration"], row["env_steps"],
+                      row["train_return"], _fmt(row.get("eval_return")), _fmt(row.get("top1_return")), row["p"])
+
+    def _write_csv(self) -> None:
+        out = io.StringIO()
+        w = csv.writer(out)
+        w.writerow(self.columns)
+        for r in self.metrics:
+            w.writerow([_fmt(r.get(c)) for c in self.columns])
+        atomic_write_text(self.run_dir / "metrics.csv", out.getvalue())
+
+    def _progress_bar(self):
+        if not self.progress:
+            return None
+        from tqdm import tqdm
+
+        return tqdm(total=self.cfg.steps, initial=min(self.env_steps, self.cfg.steps), unit="step",
+                    desc=f"{self.cfg.task}/{self.cfg.label}/s{self.cfg.seed}", dynamic_ncols=True)
+
+    @staticmethod
+    def _postfix(row: dict[str, Any]) -> str:
+        parts = [f"train {row['train_return']:.3g}"]
+        if "eval_return" in row:
+            parts.append(f"eval {row['eval_return']:.3g}")
+        if "top1_return" in row:
+            parts.append(f"top1 {row['top1_return']:.3g}")
+        parts.append(f"p {row['p']:.2f}")
+        return " ".join(parts)
+
+    def write_designs(self) -> None:
+        """Best designs (re-evaluated top-k, best first) as JSON and PNG, plus the eval design."""
+        import matplotlib.image
+
+        d = self.run_dir / "designs"
+        d.mkdir(parents=True, exist_ok=True)
+        for old in d.glob("best_*"):
+            old.unlink()
+        for rank, r in enumerate(self.ranked, start=1):
+            atomic_write_json(d / f"best_{rank}.json", {
+                "rank": rank, "eval_return": r.eval_return, "buffer_value": r.buffer_value,
+                "description": self.task.describe_design(r.design), "design": self.task.design_to_json(r.design),
+            })
+            matplotlib.image.imsave(d / f"best_{rank}.png", self.task.render_design(r.design))
+        if self.eval_design is not None:
+            atomic_write_json(d / "eval_design.json", {
+                "description": self.task.describe_design(self.eval_design),
+                "design": self.task.design_to_json(self.eval_design),
+            })
+
+    # -- checkpoints ---------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "config": self.cfg.to_json(),
+            "env_steps": self.env_steps,
+            "times": dict(self.times),
+            "policy": self.policy.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "buffer": self.buffer.state_dict(self.task.design_to_json),
+            "bandits": self.bandits.state_dict(),
+            "rng": _rng_state(self.rng),
+            "ppo_rng": _rng_state(self.ppo_rng),
+            "torch_gen": self.torch_gen.get_state(),
+            "metrics": self.metrics,
+            "ranked": [{"design": self.task.design_to_json(r.design), "buffer_value": r.buffer_value,
+                        "eval_return": r.eval_return} for r in self.ranked],
+            "eval_design": None if self.eval_design is None else self.task.design_to_json(self.eval_design),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        t = self.task
+        self.iteration = int(state["iteration"])
+        self.env_steps = int(state["env_steps"])
+        self.times = dict(state["times"])
+        self.policy.load_state_dict(state["policy"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.buffer.load_state_dict(state["buffer"], t.design_from_json)
+        self.bandits.load_state_dict(state["bandits"])
+        _set_rng_state(self.rng, state["rng"])
+        _set_rng_state(self.ppo_rng, state["ppo_rng"])
+        self.torch_gen.set_state(state["torch_gen"])
+        self.metrics = list(state["metrics"])
+        self.ranked = []
+        for r in state["ranked"]:
+            d = t.design_from_json(r["design"])
+            self.ranked.append(RankedDesign(d, t.design_key(d), r["buffer_value"], r["eval_return"]))
+        self.eval_design = None if state["eval_design"] is None else t.design_from_json(state["eval_design"])
+
+    def checkpoint(self) -> Path:
+        path = save_checkpoint(self.run_dir, self.iteration, self.state_dict(), self.cfg.keep_checkpoints)
+        self.write_designs()
+        self.log.info("checkpoint %s", path.name)
+        return path
+
+    @classmethod
+    def resume(cls, run_dir: str | Path, checkpoint: str | Path | None = None, progress: bool = False,
+               task: DesignTask | None = None) -> "Trainer":
+        """Rebuild a run from its folder and its newest (or the given) checkpoint."""
+        run_dir = Path(run_dir)
+        cfg_path = run_dir / "config.json"
+        if not cfg_path.is_file():
+            raise ConfigError(f"{run_dir} has no config.json: it is not an edison run folder")
+        try:
+            cfg = Config.from_json(json.loads(cfg_path.read_text()))
+        except (json.JSONDecodeError, TypeError) as e:
+            raise ConfigError(f"{cfg_path} is not a valid config ({e}); the run cannot be resumed") from None
+        if checkpoint is None:
+            found = list_checkpoints(run_dir)
+            if not found:
+                raise CheckpointError(f"{run_dir} has no checkpoint to resume from; start it again with --overwrite")
+            checkpoint = found[-1]
+        state = load_checkpoint(Path(checkpoint))
+        if state.get("config") != cfg.to_json():
+            raise CheckpointError(f"{checkpoint} was written by a different config than {cfg_path}")
+        trainer = cls(cfg, run_dir, task=task, progress=progress)
+        try:
+            trainer.load_state_dict(state)
+        except (KeyError, ValueError, RuntimeError, TypeError) as e:
+            raise CheckpointError(f"checkpoint {checkpoint} does not match this run ({e})") from None
+        return trainer
+
+    # -- the end -------------------------------------------------------------------------------
+    def finish(self) -> dict[str, Any]:
+        last_eval = next((r for r in reversed(self.metrics) if "eval_return" in r), {})
+        train_time = self.times["sample_s"] + self.times["update_s"]
+        summary = {
+            "task": self.cfg.task,
+            "method": self.cfg.label,
+            "seed": self.cfg.seed,
+            "iterations": self.iteration,
+            "env_steps": self.env_steps,
+            "wall_s": self.times["wall_s"],
+            "env_steps_per_s": self.env_steps / max(train_time, 1e-9),
+            "sample_share": self.times["sample_s"] / max(train_time, 1e-9),
+            "eval_return": last_eval.get("eval_return", float("nan")),
+            "top1_return": last_eval.get("top1_return", float("nan")),
+            "best_design": self.task.describe_design(self.ranked[0].design) if self.ranked else None,
+            "eval_design": self.task.describe_design(self.eval_design) if self.eval_design is not None else None,
+        }
+        for k, v in last_eval.items():
+            if k.startswith("eval_") and k not in summary and k != "eval_s":
+                summary[k] = v
+        atomic_write_json(self.run_dir / "summary.json", summary)
+        self.write_designs()
+        try:
+            from edison.report import plot_run
+
+            plot_run(self.run_dir)
+        except ImportError:
+            pass
+        return summary
+
+
+def train(config: Config, run_dir: str | Path, task: DesignTask | None = None, progress: bool = False) -> dict:
+    """Train one run into ``run_dir`` and return its summary (the Python entry point)."""
+    return Trainer(config, run_dir, task=task, progress=progress).run()

@@ -1,0 +1,113 @@
+"""Sweeps: every (method, seed) pair as its own run, in parallel processes, then one report.
+
+Layout: ``OUT/sweep.json`` (what was asked), ``OUT/runs/<method label>/seed<k>/`` (ordinary run
+folders), ``OUT/report.md`` and its plots. Running the same sweep command again continues it:
+finished runs are kept, interrupted runs resume from their checkpoints, missing runs start.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any, Callable
+
+from edison.core.checkpoint import atomic_write_json, list_checkpoints
+from edison.core.meta import parse_method
+
+
+def run_folder(out: Path, label: str, seed: int) -> Path:
+    return out / "runs" / label / f"seed{seed}"
+
+
+def plan(methods: str, seeds: int) -> list[tuple[str, str, float | None, int]]:
+    """(label, method, p, seed) for every pair; validates the method list."""
+    labels = [m.strip() for m in methods.split(",") if m.strip()]
+    if not labels:
+        raise ValueError("--methods is empty; give e.g. edison,transform2act,fixed:0.5,exploit")
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"--methods lists a method twice: {methods}")
+    if seeds < 1:
+        raise ValueError(f"--seeds must be >= 1 (got {seeds})")
+    out = []
+    for label in labels:
+        name, p = parse_method(label)
+        for s in range(seeds):
+            out.append((label, name, p, s))
+    return out
+
+
+def _command(task: str, name: str, p: float | None, seed: int, steps: int | None, folder: Path,
+             overrides: list[str], task_args: list[tuple[str, Any]]) -> list[str]:
+    if list_checkpoints(folder):
+        return [sys.executable, "-m", "edison.cli", "train", "--resume", str(folder), "--quiet"]
+    cmd = [sys.executable, "-m", "edison.cli", "train", "--task", task, "--method", name, "--seed", str(seed),
+           "--out", str(folder), "--quiet", "--overwrite"]
+    if p is not None:
+        cmd += ["--p", repr(p)]
+    if steps is not None:
+        cmd += ["--steps", str(steps)]
+    for o in overrides:
+        cmd += ["--set", o]
+    for k, v in task_args:
+        cmd += ["--task-arg", f"{k}={json.dumps(v)}"]
+    return cmd
+
+
+def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path, jobs: int | None = None,
+              overrides: list[str] = (), task_args: list[tuple[str, Any]] = (), overwrite: bool = False,
+              threshold: float | None = None, check_out: Callable[[Path, bool], None] | None = None) -> Path:
+    from edison.core.task import make_task
+    from edison.report import write_report
+
+    runs = plan(methods, seeds)
+    make_task(task, **dict(task_args))  # fail fast on a bad task or task argument
+    spec = {"task": task, "methods": methods, "seeds": seeds, "steps": steps, "overrides": list(overrides),
+            "task_args": [list(kv) for kv in task_args]}
+    spec_path = out / "sweep.json"
+    if spec_path.is_file() and not overwrite:
+        old = json.loads(spec_path.read_text())
+        if old != spec:
+            raise ValueError(f"{out} holds a different sweep ({old}); pass --overwrite or choose another --out")
+    else:
+        if check_out is not None:
+            check_out(out, overwrite)
+        if out.exists() and overwrite:
+            shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(spec_path, spec)
+
+    todo = [(r, run_folder(out, r[0], r[3])) for r in runs]
+    todo = [(r, f) for r, f in todo if not (f / "summary.json").is_file()]
+    jobs = jobs or os.cpu_count() or 1
+    print(f"sweep {task}: {len(runs)} runs, {len(runs) - len(todo)} already finished, {jobs} in parallel", flush=True)
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    failures = []
+
+    def one(r, folder: Path) -> tuple[str, int, float]:
+        label, name, p, seed = r
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        t0 = time.time()
+        with open(folder.parent / f"seed{seed}.log", "a") as log:
+            rc = subprocess.call(_command(task, name, p, seed, steps, folder, list(overrides), list(task_args)),
+                                 stdout=log, stderr=subprocess.STDOUT, env=env)
+        return f"{label}/seed{seed}", rc, time.time() - t0
+
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        futures = [pool.submit(one, r, f) for r, f in todo]
+        for i, fut in enumerate(as_completed(futures), start=1):
+            name, rc, dt = fut.result()
+            status = "done" if rc == 0 else f"FAILED (exit {rc}; see its .log)"
+            print(f"[{i}/{len(todo)}] {name} {status} in {dt:.0f}s", flush=True)
+            if rc != 0:
+                failures.append(name)
+    path = write_report(out, threshold=threshold)
+    print(f"report: {path}", flush=True)
+    if failures:
+        raise RuntimeError(f"{len(failures)} runs failed: {', '.join(failures)}")
+    return path

@@ -1,0 +1,124 @@
+"""Training-loop properties on the small example task: determinism, exact resume, methods."""
+
+import csv
+import shutil
+
+import numpy as np
+import pytest
+
+from edison.config import resolve
+from edison.core.checkpoint import CheckpointError, list_checkpoints
+from edison.core.trainer import TIMING_COLUMNS, Trainer, train
+from jumper import JumperTask
+
+SMALL = {"steps": 6000, "batch_size": 1000, "minibatch": 250, "epochs": 3, "hidden": [32, 32],
+         "num_envs": 8, "eval_episodes": 2, "top_k": 2, "checkpoint_every": 1, "keep_checkpoints": 10}
+
+
+def cfg(**kw):
+    user = {"task": "jumper", **SMALL, **kw}
+    return resolve(JumperTask.train_defaults, user)
+
+
+def rows(run_dir):
+    with open(run_dir / "metrics.csv") as f:
+        return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in csv.DictReader(f)]
+
+
+def test_same_seed_same_metrics_other_seed_differs(tmp_path):
+    train(cfg(seed=3), tmp_path / "a", task=JumperTask())
+    train(cfg(seed=3), tmp_path / "b", task=JumperTask())
+    train(cfg(seed=4), tmp_path / "c", task=JumperTask())
+    a, b, c = rows(tmp_path / "a"), rows(tmp_path / "b"), rows(tmp_path / "c")
+    assert len(a) >= 5
+    assert a == b
+    assert a != c
+
+
+def test_resume_at_any_checkpoint_is_exact(tmp_path):
+    full = tmp_path / "full"
+    summary = train(cfg(seed=1), full, task=JumperTask())
+    expect = rows(full)
+    n = len(expect)
+    assert n >= 5
+    for stop in (1, 3, n - 1):
+        run = tmp_path / f"stop{stop}"
+        assert Trainer(cfg(seed=1), run, task=JumperTask()).run(stop_after=stop) is None
+        assert len(rows(run)) == stop and not (run / "summary.json").exists()
+        resumed = Trainer.resume(run, task=JumperTask()).run()
+        assert rows(run) == expect, f"resume after iteration {stop} diverged"
+        assert resumed["eval_return"] == summary["eval_return"]
+        assert resumed["top1_return"] == summary["top1_return"]
+        assert (run / "designs" / "best_1.json").read_text() == (full / "designs" / "best_1.json").read_text()
+
+
+def test_resume_from_an_older_checkpoint_replays_the_same_run(tmp_path):
+    run = tmp_path / "r"
+    train(cfg(seed=2), run, task=JumperTask())
+    expect = rows(run)
+    older = list_checkpoints(run)[1]
+    Trainer.resume(run, checkpoint=older, task=JumperTask()).run()
+    assert rows(run) == expect
+
+
+def test_corrupt_newest_checkpoint_is_reported_and_the_previous_one_still_works(tmp_path):
+    run = tmp_path / "r"
+    Trainer(cfg(seed=5), run, task=JumperTask()).run(stop_after=3)
+    ckpts = list_checkpoints(run)
+    newest = ckpts[-1]
+    data = newest.read_bytes()
+    newest.write_bytes(data[: len(data) // 2])  # a torn file (as if not written atomically)
+    with pytest.raises(CheckpointError, match="corrupt"):
+        Trainer.resume(run, task=JumperTask())
+    assert newest.read_bytes() == data[: len(data) // 2]  # the failed resume changed nothing
+    t = Trainer.resume(run, checkpoint=ckpts[-2], task=JumperTask())
+    assert t.iteration == 2
+
+
+def test_interrupted_checkpoint_write_leaves_the_previous_checkpoint(tmp_path):
+    run = tmp_path / "r"
+    Trainer(cfg(seed=5), run, task=JumperTask()).run(stop_after=2)
+    # A crash during a write leaves only a temporary sibling, never a half-written checkpoint.
+    (run / "checkpoints" / ".ckpt_000003.pt.tmp999").write_bytes(b"partial")
+    t = Trainer.resume(run, task=JumperTask())
+    assert t.iteration == 2
+
+
+@pytest.mark.parametrize("method,p,scratch", [("transform2act", None, 1.0), ("exploit", None, 0.0),
+                                              ("fixed", 1.0, 1.0), ("fixed", 0.0, 0.0)])
+def test_methods_choose_their_arms(tmp_path, method, p, scratch):
+    train(cfg(method=method, p=p, steps=2000), tmp_path / "r", task=JumperTask())
+    r = rows(tmp_path / "r")
+    assert all(float(x["frac_scratch"]) == scratch for x in r)
+    assert all(float(x["p"]) == scratch for x in r)
+
+
+def test_fixed_p_draws_match_p(tmp_path):
+    train(cfg(method="fixed", p=0.3, steps=4000), tmp_path / "r", task=JumperTask())
+    fr = np.mean([float(x["frac_scratch"]) for x in rows(tmp_path / "r")])
+    assert 0.15 < fr < 0.45
+
+
+def test_run_folder_contents(tmp_path):
+    run = tmp_path / "r"
+    s = train(cfg(seed=0, steps=2000), run, task=JumperTask())
+    for key in ("eval_return", "top1_return", "env_steps", "wall_s", "env_steps_per_s"):
+        assert key in s
+    assert s["env_steps"] >= 2000
+    for name in ("config.json", "metrics.csv", "summary.json", "curves.png", "designs/best_1.json",
+                 "designs/best_1.png", "train.log"):
+        assert (run / name).is_file(), name
+    assert any((run / "tb").iterdir())
+    header = (run / "metrics.csv").read_text().splitlines()[0].split(",")
+    for col in ("env_steps", "wall_s", "env_steps_per_s", "train_return", "eval_return", "top1_return", "p",
+                "frac_scratch", "buffer_size", "approx_kl", "clip_frac", "explained_variance", "entropy"):
+        assert col in header, col
+
+
+def test_example_task_trains(tmp_path):
+    """The example task learns: stepping only gives 1 - 12 * 0.02 = 0.76; good designs jump."""
+    task = JumperTask()
+    s = train(resolve(task.train_defaults, {"task": "jumper", "seed": 0}), tmp_path / "r", task=task)
+    assert s["eval_return"] >= 0.86
+    assert s["top1_return"] >= 0.88
+    assert s["best_design"] != "jump 1"
