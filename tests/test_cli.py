@@ -1,0 +1,175 @@
+"""The command line: a tiny run end to end, and every error path (exit code 2, nothing damaged)."""
+
+import hashlib
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from edison.cli import main
+
+TINY = ["--steps", "1500", "--set", "batch_size=500", "--set", "minibatch=250", "--set", "epochs=2",
+        "--set", "hidden=[32,32]", "--set", "eval_episodes=2", "--set", "top_k=2", "--set", "num_envs=8",
+        "--set", "checkpoint_every=1", "--task-arg", "height=8", "--quiet"]
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "run"
+    assert main(["train", "--task", "tetris", "--seed", "1", "--out", str(out), *TINY]) == 0
+    return out
+
+
+def test_train_writes_a_complete_run_folder(run_dir):
+    summary = json.loads((run_dir / "summary.json").read_text())
+    for key in ("eval_return", "top1_return", "env_steps", "wall_s", "env_steps_per_s"):
+        assert isinstance(summary[key], (int, float))
+    assert summary["env_steps"] >= 1500
+    cfg = json.loads((run_dir / "config.json").read_text())
+    assert cfg["task"] == "tetris" and cfg["batch_size"] == 500 and cfg["task_args"] == {"height": 8}
+    assert (run_dir / "designs" / "best_1.png").stat().st_size > 0
+    assert json.loads((run_dir / "designs" / "best_1.json").read_text())["design"]["blocks"]
+
+
+def test_eval_prints_json(run_dir, capsys):
+    assert main(["eval", str(run_dir), "--episodes", "2"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["episodes"] == 2 and "eval_return" in out and len(out["top_designs"]) >= 1
+    assert out["top_designs"][0]["eval_return"] == out["top1_return"]
+
+
+def test_resume_of_a_finished_run_changes_no_metrics(run_dir):
+    before = (run_dir / "metrics.csv").read_text()
+    assert main(["train", "--resume", str(run_dir), "--quiet"]) == 0
+    assert (run_dir / "metrics.csv").read_text() == before
+
+
+def test_cli_resume_is_exact(tmp_path, run_dir):
+    from edison.core.trainer import TIMING_COLUMNS, Trainer
+    from edison.config import Config
+    import csv
+
+    cfg = Config.from_json(json.loads((run_dir / "config.json").read_text()))
+    part = tmp_path / "part"
+    import edison.tasks  # noqa: F401
+
+    Trainer(cfg, part).run(stop_after=1)
+    assert main(["train", "--resume", str(part), "--quiet"]) == 0
+
+    def rows(d):
+        with open(d / "metrics.csv") as f:
+            return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in csv.DictReader(f)]
+
+    assert rows(part) == rows(run_dir)
+
+
+def err(capsys):
+    return capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--task", "nope"], "unknown task 'nope'"),
+    (["--task", "tetris", "--method", "greedy"], "unknown method 'greedy'"),
+    (["--task", "tetris", "--method", "fixed", "--p", "1.5"], "p must be in [0, 1]"),
+    (["--task", "tetris", "--method", "fixed:-0.1"], "p must be in [0, 1]"),
+    (["--task", "tetris", "--method", "fixed"], "needs p"),
+    (["--task", "tetris", "--method", "edison", "--p", "0.5"], "only used by method 'fixed'"),
+    (["--task", "tetris", "--set", "batch_size=-4"], "batch_size must be a positive integer"),
+    (["--task", "tetris", "--set", "no_such_key=1"], "cannot --set 'no_such_key'"),
+    (["--task", "tetris", "--task-arg", "width=2"], "width"),
+    (["--task", "tetris", "--task-arg", "colour=3"], "bad arguments for task 'tetris'"),
+])
+def test_bad_train_input_exits_2_and_writes_nothing(tmp_path, capsys, args, needle):
+    out = tmp_path / "run"
+    assert main(["train", *args, "--out", str(out), "--quiet"]) == 2
+    msg = err(capsys)
+    assert msg.startswith("edison: error:") and needle in msg and msg.count("\n") == 1
+    assert not out.exists()
+
+
+def test_existing_folder_needs_resume_or_overwrite(run_dir, capsys):
+    before = snapshot(run_dir)
+    assert main(["train", "--task", "tetris", "--out", str(run_dir), *TINY]) == 2
+    msg = err(capsys)
+    assert "--resume" in msg and "--overwrite" in msg
+    assert snapshot(run_dir) == before
+
+
+def test_overwrite_refuses_a_folder_that_is_not_a_run(tmp_path, capsys):
+    other = tmp_path / "precious"
+    other.mkdir()
+    (other / "thesis.tex").write_text("do not delete")
+    assert main(["train", "--task", "tetris", "--out", str(other), "--overwrite", *TINY]) == 2
+    assert "does not look like an edison run" in err(capsys)
+    assert (other / "thesis.tex").read_text() == "do not delete"
+
+
+def test_corrupt_checkpoint_exits_2_and_damages_nothing(tmp_path, run_dir, capsys):
+    import shutil
+
+    run = tmp_path / "copy"
+    shutil.copytree(run_dir, run)
+    newest = sorted((run / "checkpoints").glob("ckpt_*.pt"))[-1]
+    newest.write_bytes(newest.read_bytes()[:100])
+    before = snapshot(run)
+    assert main(["train", "--resume", str(run), "--quiet"]) == 2
+    msg = err(capsys)
+    assert "corrupt" in msg and newest.name in msg
+    assert snapshot(run) == before
+    assert main(["eval", str(run)]) == 2
+    assert snapshot(run) == before
+
+
+def test_resume_of_a_folder_that_is_not_a_run(tmp_path, capsys):
+    assert main(["train", "--resume", str(tmp_path)]) == 2
+    assert "not an edison run folder" in err(capsys)
+
+
+def test_resume_with_a_broken_config(tmp_path, run_dir, capsys):
+    import shutil
+
+    run = tmp_path / "copy"
+    shutil.copytree(run_dir, run)
+    (run / "config.json").write_text("{ not json")
+    assert main(["train", "--resume", str(run)]) == 2
+    assert "config" in err(capsys)
+
+
+def test_sweep_bad_methods_exit_2(tmp_path, capsys):
+    assert main(["sweep", "--task", "tetris", "--methods", "edison,fixed:7", "--seeds", "1",
+                 "--out", str(tmp_path / "s")]) == 2
+    assert "p must be in [0, 1]" in err(capsys)
+    assert not (tmp_path / "s").exists()
+
+
+def test_sweep_runs_every_pair_reports_and_continues(tmp_path):
+    out = tmp_path / "sweep"
+    args = ["sweep", "--task", "tetris", "--methods", "edison,transform2act", "--seeds", "2", "--jobs", "2",
+            "--out", str(out), "--steps", "1000"]
+    for a in TINY[2:]:
+        if a != "--quiet":
+            args.append(a)
+    r = subprocess.run([sys.executable, "-m", "edison.cli", *args], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    for label in ("edison", "transform2act"):
+        for s in (0, 1):
+            summary = json.loads((out / "runs" / label / f"seed{s}" / "summary.json").read_text())
+            assert summary["method"] == label and summary["seed"] == s
+    report = (out / "report.md").read_text()
+    assert "edison" in report and "transform2act" in report
+    for png in ("eval_return.png", "top1_return.png", "p.png", "best_designs.png"):
+        assert (out / png).stat().st_size > 0
+    before = snapshot(out / "runs")
+    r = subprocess.run([sys.executable, "-m", "edison.cli", *args], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0 and "4 already finished" in r.stdout
+    assert snapshot(out / "runs") == before
+    (out / "report.md").unlink()
+    assert main(["report", str(out)]) == 0
+    assert (out / "report.md").read_text() == report
