@@ -173,3 +173,22 @@ def test_sweep_runs_every_pair_reports_and_continues(tmp_path):
     (out / "report.md").unlink()
     assert main(["report", str(out)]) == 0
     assert (out / "report.md").read_text() == report
+
+
+def test_eval_a_given_design_file_and_bad_design_files(run_dir, tmp_path, capsys):
+    good = tmp_path / "oooo.json"
+    good.write_text(json.dumps({"blocks": [["##.", "##.", "..."]] * 4}))
+    assert main(["eval", str(run_dir), "--episodes", "2", "--design", str(good),
+                 "--design", str(run_dir / "designs" / "best_1.json")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [g["description"] for g in out["given_designs"]][0] == "O O O O"
+    assert out["given_designs"][1]["eval_return"] == out["top1_return"]
+    bad = tmp_path / "bad.json"
+    for text, needle in [("{", "not valid JSON"), (json.dumps({"blocks": [["###", "##.", "..."]] * 4}), "block 0"),
+                         (json.dumps({"blocks": []}), "4 blocks")]:
+        bad.write_text(text)
+        assert main(["eval", str(run_dir), "--design", str(bad)]) == 2
+        msg = err(capsys)
+        assert msg.startswith("edison: error: design file") and needle in msg, msg
+    assert main(["eval", str(run_dir), "--design", str(tmp_path / "missing.json")]) == 2
+    assert "cannot read design file" in err(capsys)

@@ -148,16 +148,21 @@ def test_observation_layout(task):
     env.reset(np.arange(2), [d, task.null_design()], [5, 64 + 7])
     obs = env.observe(np.arange(2))
     x = obs["x"]
-    assert x.dtype == np.float32 and x.shape == (2, task.control_obs_dim) == (2, 36 + 36 + 36 + 4)
-    np.testing.assert_array_equal(x[0, :36], task.train_targets[5].reshape(-1))
-    np.testing.assert_array_equal(x[1, :36], task.train_targets[7].reshape(-1))
-    np.testing.assert_array_equal(x[:, 36:72], 0.0)
-    np.testing.assert_array_equal(x[0, 72:108], np.concatenate([pieces.cell_vector(b) for b in d]))
-    np.testing.assert_array_equal(x[:, 108:], [[1, 0, 0, 0], [1, 0, 0, 0]])
+    assert x.dtype == np.float32 and x.shape == (2, task.control_obs_dim) == (2, 36 * 3 + 36 + 4)
+    t5, t7 = task.train_targets[5].reshape(-1), task.train_targets[7].reshape(-1)
+    np.testing.assert_array_equal(x[0, :36], t5)
+    np.testing.assert_array_equal(x[1, :36], t7)
+    np.testing.assert_array_equal(x[0, 36:72], t5)  # nothing built: everything is missing
+    np.testing.assert_array_equal(x[:, 72:108], 0.0)  # and nothing is in excess
+    np.testing.assert_array_equal(x[0, 108:144], np.concatenate([pieces.cell_vector(b) for b in d]))
+    np.testing.assert_array_equal(x[:, 144:], [[1, 0, 0, 0], [1, 0, 0, 0]])
     env.step(np.arange(2), np.array([0, 0]))
     x = env.observe(np.arange(2))["x"]
-    np.testing.assert_array_equal(x[:, 108:], [[0, 1, 0, 0], [0, 1, 0, 0]])
-    assert x[0, 36:72].sum() == 4
+    np.testing.assert_array_equal(x[:, 144:], [[0, 1, 0, 0], [0, 1, 0, 0]])
+    built = env.built[0]
+    np.testing.assert_array_equal(x[0, 36:72], t5 & ~built)
+    np.testing.assert_array_equal(x[0, 72:108], built & ~t5)
+    assert built.sum() == 4
 
 
 def test_suites_and_validation(task):

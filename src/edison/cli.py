@@ -17,6 +17,8 @@ from typing import Any, Sequence
 
 EXIT_USAGE = 2
 
+from edison.core.task import DesignError  # noqa: E402  (light: numpy only)
+
 
 class UsageError(Exception):
     """Bad input from the user: printed as one line, exit code 2."""
@@ -111,8 +113,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
         from edison.core.evaluate import Evaluator
 
         trainer.evaluator = Evaluator(trainer.task, args.episodes, trainer.cfg.top_k, trainer.cfg.seed)
-    metrics, design, ranked = trainer.evaluator.evaluate(trainer.policy, trainer.buffer)
     task = trainer.task
+    given = [(path, _read_design(task, path)) for path in args.design]
+    metrics, design, ranked = trainer.evaluator.evaluate(trainer.policy, trainer.buffer)
     out = {
         "run": str(args.dir),
         "iteration": trainer.iteration,
@@ -126,8 +129,30 @@ def cmd_eval(args: argparse.Namespace) -> int:
             for i, r in enumerate(ranked)
         ],
     }
+    if given:
+        rets = trainer.evaluator.design_returns(trainer.policy, [d for _, d in given])
+        out["given_designs"] = [
+            {"file": str(path), "eval_return": float(r), "description": task.describe_design(d)}
+            for (path, d), r in zip(given, rets)
+        ]
     print(json.dumps(out, indent=2))
     return 0
+
+
+def _read_design(task, path: str):
+    """A design file: the JSON a run writes in designs/ (``{"design": ...}``) or the bare design."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except OSError as e:
+        raise UsageError(f"cannot read design file {path}: {e.strerror}") from None
+    except json.JSONDecodeError as e:
+        raise UsageError(f"design file {path} is not valid JSON ({e})") from None
+    if isinstance(data, dict) and "design" in data:
+        data = data["design"]
+    try:
+        return task.design_from_json(data)
+    except DesignError as e:
+        raise UsageError(f"design file {path}: {e}") from None
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -171,6 +196,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("dir")
     e.add_argument("--checkpoint", help="a specific checkpoint file (default: newest)")
     e.add_argument("--episodes", type=int, default=None, help="episodes per design (default: the run's)")
+    e.add_argument("--design", action="append", default=[], metavar="FILE",
+                   help="also control this design (JSON, as in DIR/designs/) with the trained policy")
     e.set_defaults(fn=cmd_eval)
 
     s = sub.add_parser("sweep", help="train every (method, seed) pair and write a report")

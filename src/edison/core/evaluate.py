@@ -19,9 +19,11 @@ from edison.core.task import ControlEnv, DesignTask, Policy
 
 
 def eval_seeds(seed: int, episodes: int) -> list[int]:
-    """The fixed evaluation seeds of a run (the same at every evaluation, apart from training's)."""
-    rng = np.random.default_rng([seed, 104_729])
-    return [int(s) for s in rng.integers(0, 2**31 - 1, size=episodes)]
+    """The fixed evaluation seeds of a run: ``episodes`` consecutive integers from a base drawn
+    from the run's seed (the same at every evaluation; training draws its own). Consecutive seeds
+    let a task with a finite pool of conditions (``seed % n``) cover ``n`` of them exactly."""
+    base = int(np.random.default_rng([seed, 104_729]).integers(0, 2**30))
+    return [base + i for i in range(episodes)]
 
 
 @dataclass

@@ -5,6 +5,13 @@ Observation contract (per stage): ``obs["x"]`` float32 ``[B, D]`` and ``obs["mas
 choice is allowed. Actions are int64 ``[B, F]``; the log-probability of an action is the sum over
 its factors. Each stage has its own actor and its own critic, all 3-layer MLPs (two hidden
 layers and an output layer), so the critic "reads the stage" by construction.
+
+Spatial actions (optional, ``StageSpec.cell_scores = M``): when every choice places something on
+``M`` cells, the actor's MLP outputs one score per cell and a choice's logit is the sum of the
+scores of the cells it covers, plus a learned bias per choice. The observation then carries
+``obs["footprint"]``, int ``[B, F * C, K]``: the (up to ``K``) cells each choice covers, ``M`` for
+"no cell". The same per-cell judgement ("this cell should be filled") then serves every
+placement of every block, which a plain MLP head over hundreds of placements must learn one by one.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ class StageSpec:
     obs_dim: int
     factors: int
     choices: int
+    cell_scores: int = 0  #: M > 0: logits from per-cell scores through obs["footprint"]
 
 
 def mlp(sizes: Sequence[int], out_gain: float) -> nn.Sequential:
@@ -57,27 +65,36 @@ class MLPPolicy(nn.Module):
         torch.manual_seed(seed)  # initialisation from the run's seed, global state restored below
         try:
             self.actors = nn.ModuleDict(
-                {s: mlp([sp.obs_dim, *hidden, sp.factors * sp.choices], 0.01) for s, sp in self.specs.items()}
+                {s: mlp([sp.obs_dim, *hidden, sp.cell_scores or sp.factors * sp.choices], 0.01)
+                 for s, sp in self.specs.items()}
+            )
+            self.choice_bias = nn.ParameterDict(
+                {s: nn.Parameter(torch.zeros(sp.factors * sp.choices)) for s, sp in self.specs.items() if sp.cell_scores}
             )
             self.critics = nn.ModuleDict({s: mlp([sp.obs_dim, *hidden, 1], 1.0) for s, sp in self.specs.items()})
         finally:
             torch.random.set_rng_state(gen_state)
 
     def actor_parameters(self):
-        return list(self.actors.parameters())
+        return list(self.actors.parameters()) + list(self.choice_bias.parameters())
 
     def critic_parameters(self):
         return list(self.critics.parameters())
 
     # -- torch side (used by PPO) -----------------------------------------------------------
-    def _logits(self, stage: str, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    def _logits(self, stage: str, x: torch.Tensor, mask: torch.Tensor, obs: Mapping[str, Any]) -> torch.Tensor:
         sp = self.specs[stage]
-        logits = self.actors[stage](x).view(-1, sp.factors, sp.choices)
-        return masked_logits(logits, mask)
+        out = self.actors[stage](x)
+        if sp.cell_scores:
+            fp = torch.as_tensor(obs["footprint"]).long()  # [B, F*C, K]
+            scores = torch.nn.functional.pad(out, (0, 1))  # index M ("no cell") scores 0
+            covered = torch.gather(scores.unsqueeze(1).expand(-1, fp.shape[1], -1), 2, fp)
+            out = covered.sum(-1) + self.choice_bias[stage]
+        return masked_logits(out.view(-1, sp.factors, sp.choices), mask)
 
     def evaluate(self, stage: str, obs: Mapping[str, Any], actions: torch.Tensor):
         x, mask = obs["x"], obs["mask"]
-        logits = self._logits(stage, x, mask)
+        logits = self._logits(stage, x, mask, obs)
         logp_all = torch.log_softmax(logits, dim=-1)
         logp = logp_all.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1).sum(-1)
         probs = logp_all.exp()
@@ -90,7 +107,7 @@ class MLPPolicy(nn.Module):
     def act(self, stage: str, obs: Mapping[str, np.ndarray], deterministic: bool, generator: torch.Generator):
         x = torch.as_tensor(obs["x"], dtype=torch.float32)
         mask = torch.as_tensor(obs["mask"], dtype=torch.bool)
-        logits = self._logits(stage, x, mask)
+        logits = self._logits(stage, x, mask, obs)
         logp_all = torch.log_softmax(logits, dim=-1)
         if deterministic:
             actions = logp_all.argmax(-1)

@@ -377,6 +377,11 @@ def _plot_series(ax, run: RunData, columns: Sequence[tuple[str, str]], ylabel: s
         _no_data(ax)
 
 
+def suite_columns(columns) -> list[str]:
+    """The per-suite evaluation columns (``eval_<suite>``), not the headline or timing ones."""
+    return [c for c in columns if c.startswith("eval_") and c not in ("eval_return", "eval_s")]
+
+
 def plot_run(run_dir: str | Path) -> Path:
     """Write ``run_dir/curves.png``: a 2x2 overview of a single run, and return its path.
 
@@ -387,7 +392,7 @@ def plot_run(run_dir: str | Path) -> Path:
     run = read_run(run_dir)
     fig = new_figure((11.0, 7.5))
     axes = fig.subplots(2, 2)
-    suites = [c for c in run.metrics if c.startswith("eval_") and c != "eval_return"]
+    suites = suite_columns(run.metrics)
     _plot_series(
         axes[0, 0], run,
         [("eval_return", "eval return"), ("top1_return", "top-1 return")]

@@ -29,7 +29,7 @@ from typing import Sequence
 import numpy as np
 from matplotlib.image import imread
 
-from edison.report.plots import RunData, new_figure, plot_curves, read_run, save_figure
+from edison.report.plots import RunData, new_figure, plot_curves, read_run, save_figure, suite_columns
 
 __all__ = ["discover_runs", "steps_to_threshold", "write_report", "main"]
 
@@ -105,9 +105,8 @@ def _extra_suites(groups: dict[str, list[RunData]]) -> list[str]:
     seen: dict[str, None] = {}
     for runs in groups.values():
         for run in runs:
-            for col in run.metrics:
-                if col.startswith("eval_") and col != "eval_return":
-                    seen.setdefault(col, None)
+            for col in suite_columns(run.metrics):
+                seen.setdefault(col, None)
     return list(seen)
 
 

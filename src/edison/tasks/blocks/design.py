@@ -63,6 +63,8 @@ class BlockDesignTask(DesignTask):
 
     control_obs_dim: int
     n_control_actions: int
+    #: > 0: control logits come from per-cell scores through ``obs["footprint"]`` (see MLPPolicy)
+    control_cell_scores: int = 0
 
     def __init__(self, design_steps: int = 3, null_blocks: Sequence[str] = ("T", "T", "T", "T")):
         if isinstance(design_steps, bool) or not isinstance(design_steps, (int, np.integer)) or design_steps < 0:
@@ -120,7 +122,7 @@ class BlockDesignTask(DesignTask):
     def make_policy(self, hidden: Sequence[int], seed: int) -> MLPPolicy:
         return MLPPolicy(
             StageSpec(DESIGN_CELLS + self.design_steps, N_BLOCKS, N_MOVES),
-            StageSpec(self.control_obs_dim, 1, self.n_control_actions),
+            StageSpec(self.control_obs_dim, 1, self.n_control_actions, self.control_cell_scores),
             hidden,
             seed,
         )

@@ -116,14 +116,18 @@ def _block_table(mask: int, size: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=256)
-def _placement_table(design: BlockDesign, size: int) -> tuple[np.ndarray, np.ndarray]:
-    """For every control action: the cells it covers ``[A, S*S]`` and whether it fits ``[A]``."""
+def _placement_table(design: BlockDesign, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For every control action: the cells it covers ``[A, S*S]``, whether it fits ``[A]``, and
+    the covered cells' indices ``[A, 4]`` (``S*S`` for an action that does not fit)."""
     tables = [_block_table(b, size) for b in design]
     cells = np.concatenate([c for c, _ in tables])
     ok = np.concatenate([o for _, o in tables])
-    cells.setflags(write=False)
-    ok.setflags(write=False)
-    return cells, ok
+    footprint = np.full((len(cells), pieces.BLOCK_CELLS), size * size, dtype=np.int16)
+    rows, cols = np.nonzero(cells)
+    footprint[ok] = cols.reshape(-1, pieces.BLOCK_CELLS)  # every fitting action covers 4 cells
+    for arr in (cells, ok, footprint):
+        arr.setflags(write=False)
+    return cells, ok, footprint
 
 
 class PatternEnv(ControlEnv):
@@ -147,15 +151,17 @@ class PatternEnv(ControlEnv):
         self.running = np.zeros(n, dtype=bool)
         self.cells = np.zeros((n, self.n_actions, a), dtype=bool)
         self.action_ok = np.zeros((n, self.n_actions), dtype=bool)
+        self.footprint = np.zeros((n, self.n_actions, pieces.BLOCK_CELLS), dtype=np.int16)
         self.design_x = np.zeros((n, DESIGN_CELLS), dtype=np.float32)
 
     def reset(self, slots, designs: Sequence[BlockDesign], seeds: Sequence[int]) -> None:
         s = as_slots(slots, self.num_envs)
         ds = check_reset_args(s, designs, seeds)
         for d, ss in group_slots(s, ds):
-            cells, ok = _placement_table(d, self.size)
+            cells, ok, footprint = _placement_table(d, self.size)
             self.cells[ss] = cells
             self.action_ok[ss] = ok
+            self.footprint[ss] = footprint
             self.design_x[ss] = design_vector(d)
         idx = np.array([int(seed) % len(self.targets) for seed in seeds], dtype=np.int64)
         self.target_index[s] = idx
@@ -169,13 +175,17 @@ class PatternEnv(ControlEnv):
         s = as_slots(slots, self.num_envs)
         b, a = s.size, self.area
         x = np.zeros((b, self.task.control_obs_dim), dtype=np.float32)
-        x[:, :a] = self.target[s]
-        x[:, a : 2 * a] = self.built[s]
-        x[:, 2 * a : 2 * a + DESIGN_CELLS] = self.design_x[s]
+        target, built = self.target[s], self.built[s]
+        # The target, what is still missing and what was built outside it (an MLP would otherwise
+        # have to learn these cell-wise ANDs itself).
+        x[:, :a] = target
+        x[:, a : 2 * a] = target & ~built
+        x[:, 2 * a : 3 * a] = built & ~target
+        x[:, 3 * a : 3 * a + DESIGN_CELLS] = self.design_x[s]
         st = self.steps[s]
         live = st < self.n_pieces  # an ended episode shows no step
-        x[np.arange(b)[live], 2 * a + DESIGN_CELLS + st[live]] = 1.0
-        return {"x": x, "mask": self.action_ok[s][:, None, :]}
+        x[np.arange(b)[live], 3 * a + DESIGN_CELLS + st[live]] = 1.0
+        return {"x": x, "mask": self.action_ok[s][:, None, :], "footprint": self.footprint[s]}
 
     def step(self, slots, actions) -> StepResult:
         s = as_slots(slots, self.num_envs)
@@ -243,7 +253,8 @@ class PatternTask(BlockDesignTask):
         self.pieces_per_target = int(pieces_per_target)
         self.family_seed = int(family_seed)
         self.n_control_actions = N_BLOCKS * N_ROTATIONS * self.size * self.size
-        self.control_obs_dim = 2 * self.size * self.size + DESIGN_CELLS + self.pieces_per_target
+        self.control_obs_dim = 3 * self.size * self.size + DESIGN_CELLS + self.pieces_per_target
+        self.control_cell_scores = self.size * self.size
 
         train = [self._generate(TRAIN_POOL, i) for i in range(int(n_train_targets))]
         seen = {g.tobytes() for g, _ in train}

@@ -6,6 +6,13 @@ turns) and the column ``a % width`` of the rotated piece's left edge, and the pi
 straight down from above the board. Each placed piece earns +1, full rows are cleared, a piece
 that would stick out of the top ends the episode with ``topout_penalty``, and ``max_placements``
 placements end it by the time limit (so the best return is ``max_placements``).
+
+Design: one design step by default. Every tetromino is one cell move away from the null design's
+T blocks, so a single step reaches every design from scratch, and refining a buffered design
+changes it by at most one move per block and trajectory. With more steps the stochastic design
+policy wanders further from the buffered designs it is meant to refine: on the default board,
+seed 0 reached greedy eval 128 within 70k steps with one design step, but was still below −60
+after 100k steps with two or three (``benchmarks/learning_blocks.py`` measures the defaults).
 """
 
 from __future__ import annotations
@@ -185,7 +192,7 @@ class TetrisTask(BlockDesignTask):
         height: int = 20,
         max_placements: int = 128,
         topout_penalty: float = -100.0,
-        design_steps: int = 3,
+        design_steps: int = 1,
         null_blocks: Sequence[str] = ("T", "T", "T", "T"),
     ):
         super().__init__(design_steps=design_steps, null_blocks=null_blocks)
