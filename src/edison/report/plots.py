@@ -315,7 +315,8 @@ def plot_curves(
 
     Each seed's curve (NaN rows dropped) is smoothed with :func:`moving_average` over ``smooth``
     points, then the seeds of a label are interpolated onto a common env-steps grid with
-    :func:`aggregate`; the line is the mean and the band ±1 std. Labels without any value for
+    :func:`aggregate` up to the shortest seed's last point; the line is the mean and the band
+    ±1 std. Labels without any value for
     the column are left out of the legend; a figure without data says so.
     """
     fig = new_figure((7.0, 4.5))
@@ -328,6 +329,8 @@ def plot_curves(
         if not curves:
             continue
         grid = _grid([c[0] for c in curves])
+        # Stop where the shortest seed stops: past it the mean would be over fewer seeds and jump.
+        grid = grid[grid <= min(c[0][-1] for c in curves)]
         mean, std = aggregate(curves, grid)
         ok = np.isfinite(mean)
         if not ok.any():

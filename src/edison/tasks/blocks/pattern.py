@@ -216,6 +216,9 @@ class PatternTask(BlockDesignTask):
     """Design four blocks, then rebuild seeded targets with them (see the module docstring)."""
 
     name = "pattern"
+    #: Placement logits learn faster at a higher actor learning rate (seed 0, 150k steps: 0.98
+    #: matching rate on training targets); 64 evaluation episodes cover the 64 targets of a pool.
+    train_defaults = {"steps": 150_000, "lr": 1e-3, "eval_episodes": 64}
 
     def __init__(
         self,
@@ -225,7 +228,7 @@ class PatternTask(BlockDesignTask):
         n_train_targets: int = 64,
         n_heldout_targets: int = 64,
         family_seed: int = 0,
-        design_steps: int = 3,
+        design_steps: int = 1,
         null_blocks: Sequence[str] = ("T", "T", "T", "T"),
     ):
         super().__init__(design_steps=design_steps, null_blocks=null_blocks)

@@ -185,6 +185,7 @@ class TetrisTask(BlockDesignTask):
     """Design four blocks, then play Tetris with them (see the module docstring)."""
 
     name = "tetris"
+    train_defaults = {"steps": 150_000}
 
     def __init__(
         self,

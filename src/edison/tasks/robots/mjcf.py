@@ -1,0 +1,210 @@
+"""MJCF models of robot designs, written for today's MuJoCo (local coordinates only).
+
+Layout of a compiled model (names are deterministic, ``i`` is the body's index in the robot):
+
+* Bodies nest as the design's tree: body ``b{i}``. The root body sits at ``spec.root_pos``; every
+  other body's frame is at its start, i.e. at its parent's bone end, so its ``pos`` (relative to
+  the parent's frame) is the parent's bone vector. At ``qpos0`` all body frames are aligned with
+  the world, and MuJoCo's body id of ``b{i}`` is ``i + 1`` (the canonical order is depth-first).
+* Root joints: ``"xz"`` tasks ``root_x`` (slide x), ``root_z`` (slide z, ``ref`` = the root's
+  start height, so its qpos is the root height) and ``root_rot`` (hinge y, unactuated);
+  ``"xy"``: ``root_x``, ``root_y``, ``root_rot`` (hinge z); ``"3d"``: ``root_free``. So qpos
+  starts with the root's coordinates, then one hinge angle per non-root body in body order.
+* Every non-root body: hinge ``j{i}`` at its start (axis from
+  :func:`~edison.tasks.robots.body.hinge_axes`), range ``+/- spec.joint_range_deg``, and a motor
+  ``m{i}`` on it with the body's gear and ``ctrlrange [-1, 1]``; actuator ``k`` drives body
+  ``k + 1``.
+* Geom ``g{i}``: a capsule from ``start - ext_start * d`` to ``start + bone`` (``d`` the unit
+  bone direction; the overhang is behind the joint, as Transform2Act builds its capsules), with
+  the body's radius; a bone shorter than :data:`~edison.tasks.robots.body.MIN_BONE_LENGTH` gives
+  a sphere of the radius at the start. The 3D root is a sphere of ``spec.root_sphere_radius``.
+* A camera ``track`` in the root body follows the robot (``trackcom``).
+* Ground: a plane ``floor`` at z = 0 (``spec.floor``), or the Gap Crosser terrain: boxes
+  ``platform{k}`` with tops at ``terrain.top`` and a plane ``pit`` at ``terrain.bottom``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+
+from edison.tasks.robots.body import (
+    GEAR,
+    MIN_BONE_LENGTH,
+    RADIUS,
+    EXT_START,
+    Robot,
+    attribute_values,
+    bone_vectors,
+    hinge_axes,
+)
+from edison.tasks.robots.specs import GapTerrain, RobotSpec
+
+__all__ = ["build_model", "compile_mjcf"]
+
+
+def _f(x: float) -> str:
+    v = float(x)
+    if v == 0.0:
+        return "0"
+    return f"{v:.12g}"
+
+
+def _v(xs) -> str:
+    return " ".join(_f(x) for x in xs)
+
+
+def _camera(spec: RobotSpec) -> str:
+    if spec.plane == "xz":
+        return '<camera name="track" mode="trackcom" pos="0 -4 0" xyaxes="1 0 0 0 0 1"/>'
+    if spec.plane == "xy":
+        return '<camera name="track" mode="trackcom" pos="0 -1 7" xyaxes="1 0 0 0 1 0"/>'
+    return '<camera name="track" mode="trackcom" pos="0 -6 3" xyaxes="1 0 0 0 0.447 0.894"/>'
+
+
+def _root_joints(spec: RobotSpec) -> list[str]:
+    arm = f'armature="{_f(spec.root_joint_armature)}" damping="{_f(spec.root_joint_damping)}" limited="false"'
+    if spec.plane == "3d":
+        return ['<freejoint name="root_free"/>']
+    second = ("root_z", "0 0 1", spec.root_pos[2]) if spec.plane == "xz" else ("root_y", "0 1 0", spec.root_pos[1])
+    rot_axis = "0 1 0" if spec.plane == "xz" else "0 0 1"
+    return [
+        f'<joint name="root_x" type="slide" axis="1 0 0" pos="0 0 0" ref="{_f(spec.root_pos[0])}" {arm}/>',
+        f'<joint name="{second[0]}" type="slide" axis="{second[1]}" pos="0 0 0" ref="{_f(second[2])}" {arm}/>',
+        f'<joint name="root_rot" type="hinge" axis="{rot_axis}" pos="0 0 0" {arm}/>',
+    ]
+
+
+def _geom(i: int, bone: np.ndarray, radius: float, ext: float, friction: float) -> str:
+    length = float(np.linalg.norm(bone))
+    fr = f'friction="{_f(friction)} 0.005 0.0001"'
+    if length < MIN_BONE_LENGTH:
+        return f'<geom name="g{i}" type="sphere" pos="0 0 0" size="{_f(radius)}" {fr}/>'
+    start = -ext * bone / length
+    return f'<geom name="g{i}" type="capsule" fromto="{_v(start)} {_v(bone)}" size="{_f(radius)}" {fr}/>'
+
+
+def _terrain_xml(terrain: GapTerrain) -> list[str]:
+    half_h = (terrain.top - terrain.bottom) / 2
+    zc = (terrain.top + terrain.bottom) / 2
+    out = [
+        f'<geom name="pit" type="plane" pos="0 0 {_f(terrain.bottom)}" size="0 0 0.05" '
+        f'condim="3" contype="1" conaffinity="1" material="ground"/>'
+    ]
+    for k, (lo, hi) in enumerate(terrain.platforms()):
+        out.append(
+            f'<geom name="platform{k}" type="box" pos="{_f((lo + hi) / 2)} 0 {_f(zc)}" '
+            f'size="{_f((hi - lo) / 2)} {_f(terrain.half_depth_y)} {_f(half_h)}" '
+            f'condim="3" contype="1" conaffinity="1" material="ground"/>'
+        )
+    return out
+
+
+def compile_mjcf(robot: Robot, spec: RobotSpec, terrain: GapTerrain | None = None) -> str:
+    """The MJCF text of ``robot`` under ``spec`` (which must be the robot's task).
+
+    ``terrain`` overrides ``spec.terrain`` (only meaningful for terrain tasks).
+    """
+    if spec.name != robot.spec_name:
+        raise ValueError(f"robot is for task {robot.spec_name!r} but spec is {spec.name!r}")
+    terrain = spec.terrain if terrain is None else terrain
+    vals = attribute_values(robot, spec)
+    bones = bone_vectors(robot, spec)
+    axes = hinge_axes(robot, spec)
+    kids = robot.children
+    jr = math.radians(spec.joint_range_deg)
+
+    if not spec.contacts:
+        contact = 'contype="0" conaffinity="0"'
+    elif spec.self_collision:
+        contact = 'contype="1" conaffinity="1"'
+    else:
+        contact = 'contype="1" conaffinity="0"'  # robot geoms touch only the ground
+    geom_default = (
+        f'<geom condim="{spec.geom_condim}" {contact} density="{_f(spec.geom_density)}" '
+        f'margin="{_f(spec.geom_margin)}" rgba="0.98 0.54 0.56 1"'
+        + (f' solimp="{_v(spec.geom_solimp)}"' if spec.geom_solimp is not None else "")
+        + (f' solref="{_v(spec.geom_solref)}"' if spec.geom_solref is not None else "")
+        + "/>"
+    )
+    option = f'<option timestep="{_f(spec.timestep)}" integrator="{spec.integrator}"'
+    if spec.fluid_density or spec.fluid_viscosity:
+        option += f' density="{_f(spec.fluid_density)}" viscosity="{_f(spec.fluid_viscosity)}"'
+    option += "/>"
+
+    lines = [
+        f'<mujoco model="{robot.spec_name}">',
+        '<compiler angle="radian" inertiafromgeom="true" autolimits="true"/>',
+        option,
+        "<default>",
+        f'<joint armature="{_f(spec.joint_armature)}" damping="{_f(spec.joint_damping)}"/>',
+        geom_default,
+        '<motor ctrllimited="true" ctrlrange="-1 1"/>',
+        "</default>",
+        "<visual>",
+        '<headlight ambient="0.3 0.3 0.3" diffuse="0.6 0.6 0.6" specular="0.1 0.1 0.1"/>',
+        '<map znear="0.01"/>',
+        "</visual>",
+        "<asset>",
+        '<texture name="sky" type="skybox" builtin="gradient" rgb1="0.4 0.5 0.6" rgb2="0 0 0" '
+        'width="16" height="16"/>',
+        '<texture name="grid" type="2d" builtin="checker" rgb1="0.1 0.3 0.2" rgb2="0.2 0.4 0.3" '
+        'width="32" height="32"/>',
+        '<material name="ground" texture="grid" texrepeat="1 1" texuniform="true" reflectance="0.2"/>',
+        "</asset>",
+        "<worldbody>",
+        '<light name="sun" directional="true" pos="0 0 5" dir="0 0 -1" diffuse="0.8 0.8 0.8"/>',
+    ]
+    if spec.floor:
+        lines.append(
+            f'<geom name="floor" type="plane" pos="0 0 0" size="0 0 0.05" condim="{spec.floor_condim}" '
+            f'contype="1" conaffinity="1" material="ground"/>'
+        )
+    elif not spec.contacts and terrain is None:
+        # A backdrop for pictures only (no contacts), below the largest capsule radius.
+        lines.append(
+            '<geom name="floor" type="plane" pos="0 0 -0.3" size="0 0 0.05" contype="0" conaffinity="0" '
+            'material="ground"/>'
+        )
+    if terrain is not None:
+        lines.extend(_terrain_xml(terrain))
+
+    def emit(i: int) -> None:
+        if i == 0:
+            lines.append(f'<body name="b0" pos="{_v(spec.root_pos)}">')
+            lines.append(_camera(spec))
+            lines.extend(_root_joints(spec))
+            if spec.root_sphere_radius is not None:
+                lines.append(
+                    f'<geom name="g0" type="sphere" pos="0 0 0" size="{_f(spec.root_sphere_radius)}" '
+                    f'friction="{_f(spec.root_friction)} 0.005 0.0001"/>'
+                )
+            else:
+                lines.append(_geom(0, bones[0], vals[0, RADIUS], vals[0, EXT_START], spec.root_friction))
+        else:
+            parent = robot.bodies[i].parent
+            lines.append(f'<body name="b{i}" pos="{_v(bones[parent])}">')
+            lines.append(
+                f'<joint name="j{i}" type="hinge" pos="0 0 0" axis="{_v(axes[i])}" '
+                f'limited="true" range="{_f(-jr)} {_f(jr)}"/>'
+            )
+            lines.append(_geom(i, bones[i], vals[i, RADIUS], vals[i, EXT_START], spec.limb_friction))
+        for c in kids[i]:
+            emit(c)
+        lines.append("</body>")
+
+    emit(0)
+    lines.append("</worldbody>")
+    lines.append("<actuator>")
+    for i in range(1, robot.n_bodies):
+        lines.append(f'<motor name="m{i}" joint="j{i}" gear="{_f(vals[i, GEAR])}"/>')
+    lines.append("</actuator>")
+    lines.append("</mujoco>")
+    return "\n".join(lines) + "\n"
+
+
+def build_model(robot: Robot, spec: RobotSpec, terrain: GapTerrain | None = None) -> mujoco.MjModel:
+    """``mujoco.MjModel`` of :func:`compile_mjcf` (MuJoCo errors propagate as ``ValueError``)."""
+    return mujoco.MjModel.from_xml_string(compile_mjcf(robot, spec, terrain))
