@@ -22,7 +22,7 @@ import torch
 import edison.tasks  # noqa: F401
 from edison.config import resolve
 from edison.core.ppo import StageBatch, gae, ppo_update
-from edison.core.rollout import STAGES, collect
+from edison.core.rollout import collect
 from edison.core.task import make_task
 from edison.core.trainer import Trainer
 
@@ -65,7 +65,7 @@ def main() -> None:
         t1 = time.perf_counter()
         adv, ret = gae(b.rewards, b.values, b.next_values, b.terminated, b.ends, cfg.gamma, cfg.lam)
         stages = {s: StageBatch({k: torch.as_tensor(v) for k, v in b.stage_obs[s].items()},
-                                torch.as_tensor(b.stage_actions[s])) for s in STAGES}
+                                torch.as_tensor(b.stage_actions[s])) for s in b.stages}
         ppo_update(tr.policy, tr.optimizer, stages, b.stage_of, b.index_in_stage, b.logp, adv, ret, b.values,
                    tr.settings, tr.ppo_rng)
         t2 = time.perf_counter()

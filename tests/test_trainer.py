@@ -122,3 +122,39 @@ def test_example_task_trains(tmp_path):
     assert s["eval_return"] >= 0.86
     assert s["top1_return"] >= 0.88
     assert s["best_design"] != "jump 1"
+
+
+class TwoStageJumper(JumperTask):
+    """Odd design steps belong to a second design stage with its own actor and critic."""
+
+    def design_stage(self, step):
+        return "design" if step % 2 == 0 else "refine"
+
+    def make_policy(self, hidden, seed):
+        from edison.models.mlp import MLPPolicy, StageSpec
+
+        design = StageSpec(self.max_jump + self.design_steps, 1, 3)
+        control = StageSpec(self.goal + 1 + self.max_jump + 1, 1, 2)
+        return MLPPolicy(design, control, hidden, seed, more_stages={"refine": design})
+
+
+def test_tasks_can_name_several_design_stages(tmp_path):
+    from edison.core.rollout import collect
+    from edison.core.task import task_stages
+
+    task = TwoStageJumper()
+    assert task_stages(task) == ("design", "refine", "control")
+    t = Trainer(cfg(seed=0), tmp_path / "x", task=task)
+    b = collect(task, t.env, t.policy, t.scheduler, 200, t.rng, t.torch_gen)
+    n_traj = len(b.trajectories)
+    assert b.stages == ("design", "refine", "control")
+    assert len(b.stage_actions["design"]) == 3 * n_traj and len(b.stage_actions["refine"]) == 2 * n_traj
+    assert (b.stage_of[:5] == [0, 1, 0, 1, 0]).all()  # a trajectory's design steps, in order
+    full = tmp_path / "full"
+    train(cfg(seed=0), full, task=TwoStageJumper())
+    part = tmp_path / "part"
+    Trainer(cfg(seed=0), part, task=TwoStageJumper()).run(stop_after=2)
+    Trainer.resume(part, task=TwoStageJumper()).run()
+    assert rows(part) == rows(full)
+    old = t.policy.actors["refine"][0].weight.detach().clone()
+    assert not (Trainer.resume(full, task=TwoStageJumper()).policy.actors["refine"][0].weight == old).all()

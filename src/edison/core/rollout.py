@@ -18,9 +18,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from edison.core.meta import SCRATCH, DesignScheduler
-from edison.core.task import ControlEnv, DesignTask, Obs, Policy
-
-STAGES = ("design", "control")
+from edison.core.task import ControlEnv, DesignTask, Obs, Policy, task_stages
 
 
 def cat_obs(chunks: list[Obs]) -> Obs:
@@ -59,9 +57,10 @@ class TrajectoryInfo:
 class RolloutBatch(NamedTuple):
     """A batch of whole trajectories, flattened trajectory after trajectory."""
 
+    stages: tuple[str, ...]  # policy stages in trajectory order (design stages, then "control")
     stage_obs: dict[str, Obs]
     stage_actions: dict[str, np.ndarray]
-    stage_of: np.ndarray  # int [n]: index into STAGES
+    stage_of: np.ndarray  # int [n]: index into ``stages``
     index_in_stage: np.ndarray  # int [n]
     rewards: np.ndarray
     values: np.ndarray
@@ -93,7 +92,10 @@ def collect(
     torch_gen: Any,
 ) -> RolloutBatch:
     """Run trajectories until at least ``batch_size`` steps are collected; finish all of them."""
-    stores = {s: _StageStore() for s in STAGES}
+    stages = task_stages(task)
+    control = len(stages) - 1
+    design_stage = [stages.index(task.design_stage(t)) for t in range(task.design_steps)]
+    stores = {s: _StageStore() for s in stages}
     # Per transition (global id in creation order): stage, row in stage, and scalars.
     g_stage: list[int] = []
     g_row: list[int] = []
@@ -105,7 +107,7 @@ def collect(
     boot: dict[int, float] = {}
 
     def add(stage: int, obs: Obs, actions, logp, values, rewards=None, term=None, end=None) -> np.ndarray:
-        rows = stores[STAGES[stage]].add(obs, actions)
+        rows = stores[stages[stage]].add(obs, actions)
         start = len(g_stage)
         n = len(rows)
         g_stage.extend([stage] * n)
@@ -132,8 +134,8 @@ def collect(
             designs.append(d0)
         for t in range(task.design_steps):
             obs = task.design_observe(designs, t)
-            actions, logp, values = policy.act("design", obs, False, torch_gen)
-            ids = add(0, obs, actions, logp, values)
+            actions, logp, values = policy.act(stages[design_stage[t]], obs, False, torch_gen)
+            ids = add(design_stage[t], obs, actions, logp, values)
             for j, s in enumerate(slots):
                 running[s].ids.append(int(ids[j]))
             designs = task.design_apply(designs, t, actions)
@@ -151,7 +153,7 @@ def collect(
         actions, logp, values = policy.act("control", obs, False, torch_gen)
         res = env.step(slots, actions)
         done = res.terminated | res.truncated
-        ids = add(1, obs, actions, logp, values, res.reward, res.terminated, done)
+        ids = add(control, obs, actions, logp, values, res.reward, res.terminated, done)
         steps += len(slots)
         for j, s in enumerate(slots):
             running[s].ids.append(int(ids[j]))
@@ -189,8 +191,9 @@ def collect(
         for r, n in finished
     ]
     return RolloutBatch(
-        stage_obs={s: cat_obs(stores[s].obs) for s in STAGES},
-        stage_actions={s: np.concatenate(stores[s].actions) if stores[s].actions else np.zeros(0) for s in STAGES},
+        stages=stages,
+        stage_obs={s: cat_obs(stores[s].obs) for s in stages},
+        stage_actions={s: np.concatenate(stores[s].actions) if stores[s].actions else np.zeros(0) for s in stages},
         stage_of=stage_arr,
         index_in_stage=np.asarray(g_row, dtype=np.int64)[order],
         rewards=np.asarray(g_reward)[order],
@@ -245,6 +248,6 @@ def design_deterministic(task: DesignTask, policy: Policy, starts: list[Any]) ->
     """Run the design stage with mode actions from each starting design."""
     designs = list(starts)
     for t in range(task.design_steps):
-        actions, _, _ = policy.act("design", task.design_observe(designs, t), True, None)
+        actions, _, _ = policy.act(task.design_stage(t), task.design_observe(designs, t), True, None)
         designs = task.design_apply(designs, t, actions)
     return designs

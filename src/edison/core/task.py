@@ -74,7 +74,8 @@ class ControlEnv(ABC):
 class Policy(Protocol):
     """What the core needs of a policy (design heads, control heads and critic together).
 
-    ``stage`` is ``"design"`` or ``"control"``. Implementations are ``torch.nn.Module``\\ s.
+    ``stage`` is ``"control"`` or a design stage named by :meth:`DesignTask.design_stage`
+    (``"design"`` by default). Implementations are ``torch.nn.Module``\\ s.
     """
 
     def act(
@@ -120,6 +121,13 @@ class DesignTask(ABC):
     def design_apply(self, designs: Sequence[Design], step: int, actions: np.ndarray) -> list[Design]:
         """Apply one design action per design; returns new designs (inputs untouched)."""
 
+    def design_stage(self, step: int) -> str:
+        """The policy stage acting at design step ``step``: ``"design"`` unless the task's design
+        steps differ in kind (a robot's skeleton steps and attribute steps, say), in which case it
+        names them apart. Each stage gets its own stored observations and actions, so their
+        shapes may differ; the policy's ``act``/``evaluate`` receive the name."""
+        return "design"
+
     # -- control ---------------------------------------------------------------------------
     @abstractmethod
     def make_control_env(self, num_envs: int, suite: str = "train") -> ControlEnv:
@@ -154,6 +162,18 @@ class DesignTask(ABC):
         :meth:`make_control_env` as ``suite``; tasks with held-out conditions (targets never seen
         in training, say) list them after the headline one."""
         return ["eval"]
+
+
+def task_stages(task: DesignTask) -> tuple[str, ...]:
+    """The task's policy stages in trajectory order: its design stages, then ``"control"``."""
+    names: list[str] = []
+    for t in range(task.design_steps):
+        name = task.design_stage(t)
+        if name == "control":
+            raise ValueError("a design stage cannot be named 'control'")
+        if name not in names:
+            names.append(name)
+    return (*names, "control")
 
 
 TaskFactory = Callable[..., DesignTask]

@@ -41,7 +41,7 @@ from edison.core.checkpoint import (
 from edison.core.evaluate import Evaluator, RankedDesign
 from edison.core.meta import DesignScheduler
 from edison.core.ppo import PPOSettings, StageBatch, gae, ppo_update
-from edison.core.rollout import STAGES, batch_stats, collect
+from edison.core.rollout import batch_stats, collect
 from edison.core.task import DesignTask, make_task
 
 PPO_STATS = ["policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac", "explained_variance", "grad_norm"]
@@ -130,7 +130,7 @@ class Trainer:
                         {k: torch.as_tensor(v) for k, v in batch.stage_obs[s].items()},
                         torch.as_tensor(batch.stage_actions[s]),
                     )
-                    for s in STAGES
+                    for s in batch.stages  # in the order batch.stage_of indexes
                 }
                 ppo = ppo_update(self.policy, self.optimizer, stages, batch.stage_of, batch.index_in_stage,
                                  batch.logp, adv, returns, batch.values, self.settings, self.ppo_rng)

@@ -56,11 +56,13 @@ def masked_logits(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 class MLPPolicy(nn.Module):
-    """Design actor + control actor + one critic per stage."""
+    """An actor and a critic per stage: ``design``, ``control`` and any ``more_stages`` (for tasks
+    whose design steps differ in kind, see ``DesignTask.design_stage``)."""
 
-    def __init__(self, design: StageSpec, control: StageSpec, hidden: Sequence[int] = (256, 256), seed: int = 0):
+    def __init__(self, design: StageSpec, control: StageSpec, hidden: Sequence[int] = (256, 256), seed: int = 0,
+                 more_stages: Mapping[str, StageSpec] | None = None):
         super().__init__()
-        self.specs = {"design": design, "control": control}
+        self.specs = {"design": design, "control": control, **(more_stages or {})}
         gen_state = torch.random.get_rng_state()
         torch.manual_seed(seed)  # initialisation from the run's seed, global state restored below
         try:
