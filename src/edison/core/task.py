@@ -95,6 +95,10 @@ class Policy(Protocol):
     def critic_parameters(self) -> list:
         """Parameters of the critic(s) (a second optimiser group, with its own learning rate)."""
 
+    # Optional: ``update_normalizers(stage, obs)``. If a policy has it, the trainer calls it once
+    # per stage with the whole batch's observations after each PPO update (running statistics
+    # that change only between updates keep the PPO ratio exactly 1 at an update's start).
+
 
 class DesignTask(ABC):
     """A design problem. Subclass it, or write any object with these members."""

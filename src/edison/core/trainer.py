@@ -134,6 +134,9 @@ class Trainer:
                 }
                 ppo = ppo_update(self.policy, self.optimizer, stages, batch.stage_of, batch.index_in_stage,
                                  batch.logp, adv, returns, batch.values, self.settings, self.ppo_rng)
+                if hasattr(self.policy, "update_normalizers"):  # running observation statistics
+                    for s in batch.stages:
+                        self.policy.update_normalizers(s, batch.stage_obs[s])
                 t2 = time.perf_counter()
                 self.env_steps += batch.env_steps
                 final = self.env_steps >= cfg.steps

@@ -1,0 +1,421 @@
+"""Graph policies for tasks whose observation is a tree of bodies (the robot tasks).
+
+Observation contract (batch-first, ``N`` = padded node count, ``N <= max_nodes``):
+
+- ``obs["nodes"]``: float32 ``[B, N, F_stage]`` node features, zeros on padding;
+- ``obs["node_mask"]``: bool ``[B, N]`` valid nodes, node 0 being the root (always valid);
+- ``obs["parent"]``: int64 ``[B, N]`` parent index within the same graph, -1 for the root and padding;
+- ``obs["slot"]``: int64 ``[B, N]`` body identity in ``[0, max_nodes)``, selecting the weights of the
+  joint-specialised layers;
+- ``obs["stage"]``: float32 ``[B, 3]`` one-hot skeleton / attribute / control (read by the critic).
+
+Per stage:
+
+- ``"skeleton"``: ``obs["action_mask"]`` bool ``[B, N, 3]``; actions int64 ``[B, N]``, one categorical
+  choice per valid node (padding actions are ignored and returned as 0);
+- ``"attribute"``: ``obs["attr_mask"]`` bool ``[B, N, 5]``; actions float32 ``[B, N, 5]``, Gaussian per
+  entry, only ``True`` entries count (others are ignored and returned as 0);
+- ``"control"``: ``obs["act_mask"]`` bool ``[B, N]``; actions float32 ``[B, N]``, Gaussian per node, only
+  actuated nodes count (others are ignored and returned as 0).
+
+The log-probability of an action is the sum of its counted per-node (per-entry) terms, and so is
+the entropy.
+
+Network (per stage, no shared weights): running normalisation of the node features (clip ±5),
+``Linear(F, 64)`` + tanh, three ``GraphConv(64, 64, aggr="add")`` + ReLU over the parent↔child
+edges, then a joint-specialised tanh MLP (one weight set per ``slot``) whose output layer is scaled
+by 0.1 with zero bias. Gaussian stages have a learned state-independent log-std per action entry
+(control 0, attribute -2.3). The critic normalises the node features padded to the widest stage
+plus the stage one-hot, runs three ``GraphConv`` layers of 64 and a ``[512, 256]`` tanh MLP on the
+root node's embedding.
+
+Batching: the valid nodes of all graphs of a batch form one disjoint-union graph, processed by a
+single forward pass; per-graph sums (log-probabilities, entropies) are segment sums over it.
+
+Normalisation statistics change only in :meth:`GraphPolicy.update_normalizers`, never in
+``act``, ``value`` or ``evaluate``; the trainer calls it once per collected batch, best after the
+PPO update of that batch, so that the update sees the statistics the actions were sampled with.
+The statistics are buffers of the module, so ``state_dict`` carries them.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, NamedTuple, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+from torch_geometric.nn import GraphConv
+
+STAGES = ("skeleton", "attribute", "control")
+STAGE_INDEX = {s: i for i, s in enumerate(STAGES)}
+SKELETON_CHOICES = 3
+ATTRIBUTE_DIM = 5
+OUT_DIMS = {"skeleton": SKELETON_CHOICES, "attribute": ATTRIBUTE_DIM, "control": 1}
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+class RunningNorm(nn.Module):
+    """Per-feature running mean/variance normalisation with clipping.
+
+    Statistics are accumulated in float64 (exact merging of batches of any size) and applied in
+    the input's dtype. Before the first update it is the identity (followed by the clip).
+    """
+
+    def __init__(self, dim: int, clip: float = 5.0, eps: float = 1e-8):
+        super().__init__()
+        self.clip = clip
+        self.eps = eps
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(dim, dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        """Merge the statistics of the rows of ``x`` ``[M, dim]``."""
+        n_b = x.shape[0]
+        if n_b == 0:
+            return
+        xb = x.detach().to(torch.float64)
+        mean_b = xb.mean(0)
+        var_b = xb.var(0, unbiased=False)
+        n_a = self.count.clone()
+        total = n_a + n_b
+        delta = mean_b - self.mean
+        m2 = self.var * n_a + var_b * n_b + delta.square() * (n_a * n_b / total)
+        self.mean += delta * (n_b / total)
+        self.var.copy_(m2 / total)
+        self.count.copy_(total)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        mean = self.mean.to(x.dtype)
+        std = torch.sqrt(self.var + self.eps).to(x.dtype)
+        return ((x - mean) / std).clamp(-self.clip, self.clip)
+
+
+class SlotMLP(nn.Module):
+    """A tanh MLP with one set of weights per slot (body identity): node ``i`` is transformed by
+    the weights of ``slot[i]``. Every slot is initialised like an independent ``nn.Linear`` stack;
+    the output layer is scaled by ``out_scale`` and has zero bias.
+
+    Nodes are sorted by slot once; each slot present then runs its contiguous block through its
+    own layers (a loop over slots, never over graphs).
+    """
+
+    def __init__(self, in_dim: int, hidden: Sequence[int], out_dim: int, num_slots: int, out_scale: float = 0.1):
+        super().__init__()
+        sizes = [in_dim, *hidden, out_dim]
+        self.num_slots = num_slots
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for i in range(len(sizes) - 1):
+            fan_in, fan_out = sizes[i], sizes[i + 1]
+            bound = 1.0 / math.sqrt(fan_in)  # nn.Linear's default initialisation, per slot
+            w = torch.empty(num_slots, fan_in, fan_out).uniform_(-bound, bound)
+            b = torch.empty(num_slots, fan_out).uniform_(-bound, bound)
+            if i == len(sizes) - 2:
+                w.mul_(out_scale)
+                b.zero_()
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(b))
+
+    def forward(self, x: torch.Tensor, slot: torch.Tensor) -> torch.Tensor:
+        order = torch.argsort(slot, stable=True)
+        slots, counts = torch.unique_consecutive(slot[order], return_counts=True)
+        if slots.numel() and (int(slots[0]) < 0 or int(slots[-1]) >= self.num_slots):
+            raise ValueError(f"slots must lie in [0, {self.num_slots}), got {slots.tolist()}")
+        xs = x[order]
+        last = len(self.weights) - 1
+        outs = []
+        start = 0
+        for s, c in zip(slots.tolist(), counts.tolist()):
+            h = xs[start : start + c]
+            start += c
+            for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+                h = torch.addmm(b[s], h, w[s])
+                if i < last:
+                    h = torch.tanh(h)
+            outs.append(h)
+        out_sorted = torch.cat(outs) if outs else x.new_zeros(0, self.weights[-1].shape[-1])
+        inverse = torch.empty_like(order)
+        inverse[order] = torch.arange(order.numel(), device=order.device)
+        return out_sorted[inverse]
+
+
+class GraphStack(nn.Module):
+    """``layers`` × (GraphConv(aggr="add") → ReLU)."""
+
+    def __init__(self, in_dim: int, dim: int, layers: int):
+        super().__init__()
+        self.convs = nn.ModuleList(
+            [GraphConv(in_dim if i == 0 else dim, dim, aggr="add") for i in range(layers)]
+        )
+
+    def forward(self, x: torch.Tensor, edge_index: torch.Tensor) -> torch.Tensor:
+        for conv in self.convs:
+            x = torch.relu(conv(x, edge_index))
+        return x
+
+
+class StageActor(nn.Module):
+    """One stage's actor: norm → Linear + tanh → GraphConv stack → joint-specialised MLP."""
+
+    def __init__(self, in_dim: int, out_dim: int, num_slots: int, hidden: Sequence[int], gnn_dim: int,
+                 gnn_layers: int):
+        super().__init__()
+        self.norm = RunningNorm(in_dim)
+        self.pre = nn.Linear(in_dim, gnn_dim)
+        self.gnn = GraphStack(gnn_dim, gnn_dim, gnn_layers)
+        self.head = SlotMLP(gnn_dim, hidden, out_dim, num_slots, out_scale=0.1)
+
+    def forward(self, x: torch.Tensor, edge_index: torch.Tensor, slot: torch.Tensor) -> torch.Tensor:
+        h = torch.tanh(self.pre(self.norm(x)))
+        return self.head(self.gnn(h, edge_index), slot)
+
+
+class GraphCritic(nn.Module):
+    """norm → GraphConv stack → tanh MLP on the root nodes → value."""
+
+    def __init__(self, in_dim: int, gnn_dim: int, gnn_layers: int, hidden: Sequence[int]):
+        super().__init__()
+        self.norm = RunningNorm(in_dim)
+        self.gnn = GraphStack(in_dim, gnn_dim, gnn_layers)
+        layers: list[nn.Module] = []
+        d = gnn_dim
+        for h in hidden:
+            layers += [nn.Linear(d, h), nn.Tanh()]
+            d = h
+        out = nn.Linear(d, 1)
+        with torch.no_grad():
+            out.weight.mul_(0.1)
+            out.bias.zero_()
+        layers.append(out)
+        self.mlp = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor, edge_index: torch.Tensor, root: torch.Tensor) -> torch.Tensor:
+        h = self.gnn(self.norm(x), edge_index)
+        return self.mlp(h[root]).squeeze(-1)
+
+
+class Graph(NamedTuple):
+    """A batch of trees flattened into one graph of its ``M`` valid nodes."""
+
+    num_graphs: int  # B
+    width: int  # N
+    valid: torch.Tensor  # int64 [M]: positions of the valid nodes in the flattened [B * N]
+    batch: torch.Tensor  # int64 [M]: graph of each node
+    edge_index: torch.Tensor  # int64 [2, E]: parent<->child, both directions
+    root: torch.Tensor  # int64 [B]: node index of each graph's root
+    slot: torch.Tensor  # int64 [M]
+
+
+def build_graph(obs: Mapping[str, Any]) -> Graph:
+    """The disjoint union of the batch's trees (vectorised, no loop over graphs)."""
+    mask = torch.as_tensor(obs["node_mask"]).bool()
+    if mask.dim() != 2:
+        raise ValueError(f"node_mask must be [B, N], got shape {tuple(mask.shape)}")
+    b, n = mask.shape
+    if b and not bool(mask[:, 0].all()):
+        raise ValueError("node 0 (the root) must be valid in every graph")
+    flat = mask.reshape(-1)
+    valid = flat.nonzero().squeeze(1)
+    node_id = torch.cumsum(flat, 0) - 1  # node index of each flat position (meaningful where valid)
+    batch = torch.div(valid, n, rounding_mode="floor")
+    parent = torch.as_tensor(obs["parent"]).long().reshape(-1)[valid]
+    has_parent = parent >= 0
+    child = has_parent.nonzero().squeeze(1)
+    if child.numel() and not bool((parent[child] < n).all()):
+        raise ValueError("parent indices must lie within the graph")
+    parent_pos = batch[child] * n + parent[child]
+    if child.numel() and not bool(flat[parent_pos].all()):
+        raise ValueError("a valid node's parent must be a valid node of the same graph")
+    par = node_id[parent_pos]
+    edge_index = torch.stack([torch.cat([child, par]), torch.cat([par, child])])
+    root = node_id[torch.arange(b, device=mask.device) * n]
+    slot = torch.as_tensor(obs["slot"]).long().reshape(-1)[valid]
+    return Graph(b, n, valid, batch, edge_index, root, slot)
+
+
+def _segment_sum(values: torch.Tensor, batch: torch.Tensor, num_graphs: int) -> torch.Tensor:
+    return values.new_zeros(num_graphs).index_add(0, batch, values)
+
+
+def _scatter_back(values: torch.Tensor, g: Graph) -> torch.Tensor:
+    """Per-node values ``[M, ...]`` → ``[B, N, ...]`` with zeros on padding."""
+    out = values.new_zeros((g.num_graphs * g.width, *values.shape[1:]))
+    out[g.valid] = values
+    return out.reshape(g.num_graphs, g.width, *values.shape[1:])
+
+
+def _gather_nodes(x: Any, g: Graph) -> torch.Tensor:
+    """``[B, N, ...]`` → the valid nodes' rows ``[M, ...]``."""
+    t = torch.as_tensor(x)
+    return t.reshape(g.num_graphs * g.width, *t.shape[2:])[g.valid]
+
+
+class GraphPolicy(nn.Module):
+    """Skeleton, attribute and control actors and one critic over body graphs.
+
+    ``node_dims`` maps each stage present (a subset of ``"skeleton"``, ``"attribute"``,
+    ``"control"``) to its node-feature width; ``max_nodes`` bounds the slots (body identities);
+    ``hidden`` are the joint-specialised MLP's hidden widths (default ``(128, 128)``).
+    """
+
+    def __init__(self, node_dims: Mapping[str, int], max_nodes: int, seed: int = 0,
+                 hidden: Sequence[int] | None = None, *, gnn_dim: int = 64, gnn_layers: int = 3,
+                 critic_hidden: Sequence[int] = (512, 256), control_log_std: float = 0.0,
+                 attribute_log_std: float = -2.3):
+        super().__init__()
+        unknown = set(node_dims) - set(STAGES)
+        if unknown or not node_dims:
+            raise ValueError(f"node_dims must name stages among {STAGES}, got {sorted(node_dims)}")
+        if max_nodes < 1:
+            raise ValueError(f"max_nodes must be positive, got {max_nodes}")
+        self.node_dims = {s: int(node_dims[s]) for s in STAGES if s in node_dims}
+        self.max_nodes = int(max_nodes)
+        self.hidden = tuple(hidden) if hidden is not None else (128, 128)
+        self.critic_node_dim = max(self.node_dims.values())
+        gen_state = torch.random.get_rng_state()
+        torch.manual_seed(seed)  # initialisation from the run's seed, global state restored below
+        try:
+            self.actors = nn.ModuleDict({
+                s: StageActor(d, OUT_DIMS[s], self.max_nodes, self.hidden, gnn_dim, gnn_layers)
+                for s, d in self.node_dims.items()
+            })
+            self.critic = GraphCritic(self.critic_node_dim + len(STAGES), gnn_dim, gnn_layers, critic_hidden)
+        finally:
+            torch.random.set_rng_state(gen_state)
+        init_log_std = {"attribute": (attribute_log_std, ATTRIBUTE_DIM), "control": (control_log_std, 1)}
+        self.log_std = nn.ParameterDict({
+            s: nn.Parameter(torch.full((dim,), float(v))) for s, (v, dim) in init_log_std.items() if s in self.node_dims
+        })
+
+    def actor_parameters(self) -> list:
+        return list(self.actors.parameters()) + list(self.log_std.parameters())
+
+    def critic_parameters(self) -> list:
+        return list(self.critic.parameters())
+
+    # -- inputs ------------------------------------------------------------------------------
+    def _node_features(self, stage: str, obs: Mapping[str, Any], g: Graph) -> torch.Tensor:
+        if stage not in self.node_dims:
+            raise ValueError(f"unknown stage {stage!r}; this policy has {list(self.node_dims)}")
+        x = _gather_nodes(obs["nodes"], g).float()
+        if x.shape[-1] != self.node_dims[stage]:
+            raise ValueError(f"stage {stage!r} expects {self.node_dims[stage]} node features, got {x.shape[-1]}")
+        return x
+
+    def _critic_input(self, obs: Mapping[str, Any], g: Graph, x: torch.Tensor) -> torch.Tensor:
+        x = nn.functional.pad(x, (0, self.critic_node_dim - x.shape[-1]))
+        stage = torch.as_tensor(obs["stage"]).float()[g.batch]
+        return torch.cat([x, stage], dim=-1)
+
+    def _forward(self, stage: str, obs: Mapping[str, Any], actor: bool = True):
+        g = build_graph(obs)
+        x = self._node_features(stage, obs, g)
+        out = self.actors[stage](x, g.edge_index, g.slot) if actor else None
+        value = self.critic(self._critic_input(obs, g, x), g.edge_index, g.root)
+        return g, out, value
+
+    # -- distributions -------------------------------------------------------------------------
+    def _log_prob_entropy(self, stage: str, obs: Mapping[str, Any], g: Graph, out: torch.Tensor,
+                          actions: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-graph log-probability of ``actions`` (``[B, N, ...]``) and entropy."""
+        if stage == "skeleton":
+            mask = _gather_nodes(obs["action_mask"], g).bool()
+            logp_all = torch.log_softmax(_masked_logits(out, mask), dim=-1)
+            a = _gather_nodes(actions, g).long()
+            lp = logp_all.gather(-1, a.unsqueeze(-1)).squeeze(-1)
+            ent = -torch.where(mask, logp_all.exp() * logp_all, torch.zeros_like(logp_all)).sum(-1)
+        else:
+            key = "attr_mask" if stage == "attribute" else "act_mask"
+            mask = _gather_nodes(obs[key], g).bool()
+            log_std = self.log_std[stage]
+            mean = out if stage == "attribute" else out.squeeze(-1)
+            if stage == "control":
+                log_std = log_std.squeeze(0)
+            a = _gather_nodes(actions, g).float()
+            a = torch.where(mask, a, torch.zeros_like(a))  # ignored entries stay finite in the backward pass
+            z = (a - mean) * torch.exp(-log_std)
+            lp_e = -0.5 * z.square() - log_std - _HALF_LOG_2PI
+            ent_e = (0.5 + _HALF_LOG_2PI + log_std).expand_as(mean)
+            zeros = torch.zeros_like(mean)
+            lp = torch.where(mask, lp_e, zeros)
+            ent = torch.where(mask, ent_e, zeros)
+            if stage == "attribute":
+                lp, ent = lp.sum(-1), ent.sum(-1)
+        return _segment_sum(lp, g.batch, g.num_graphs), _segment_sum(ent, g.batch, g.num_graphs)
+
+    # -- torch side (used by PPO) ----------------------------------------------------------------
+    def evaluate(self, stage: str, obs: Mapping[str, Any], actions: Any):
+        """``(log_prob [B], entropy [B], value [B])`` as differentiable float32 tensors."""
+        g, out, value = self._forward(stage, obs)
+        logp, ent = self._log_prob_entropy(stage, obs, g, out, actions)
+        return logp, ent, value
+
+    def heads(self, stage: str, obs: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        """The raw per-node outputs, scattered to ``[B, N, ...]`` (zeros on padding): ``logits``
+        (skeleton, masked) or ``mean`` (attribute ``[B, N, 5]``, control ``[B, N]``), the stage's
+        ``log_std`` where it has one, and the critic's ``value`` ``[B]``."""
+        g, out, value = self._forward(stage, obs)
+        res = {"value": value}
+        if stage == "skeleton":
+            mask = _gather_nodes(obs["action_mask"], g).bool()
+            res["logits"] = _scatter_back(_masked_logits(out, mask), g)
+        else:
+            res["mean"] = _scatter_back(out if stage == "attribute" else out.squeeze(-1), g)
+            res["log_std"] = self.log_std[stage]
+        return res
+
+    @torch.no_grad()
+    def update_normalizers(self, stage: str, obs: Mapping[str, Any]) -> None:
+        """Merge this batch's valid nodes into the stage actor's and the critic's statistics."""
+        g = build_graph(obs)
+        x = self._node_features(stage, obs, g)
+        self.actors[stage].norm.update(x)
+        self.critic.norm.update(self._critic_input(obs, g, x))
+
+    # -- numpy side (used by rollouts) -----------------------------------------------------------
+    @torch.no_grad()
+    def act(self, stage: str, obs: Mapping[str, np.ndarray], deterministic: bool,
+            generator: torch.Generator | None):
+        """Actions (mode if ``deterministic``, else sampled with ``generator`` only), their
+        log-probabilities (float64 ``[B]``) and the values (float64 ``[B]``)."""
+        if not deterministic and generator is None:
+            raise ValueError("sampling needs a torch.Generator")
+        g, out, value = self._forward(stage, obs)
+        if stage == "skeleton":
+            mask = _gather_nodes(obs["action_mask"], g).bool()
+            logp_all = torch.log_softmax(_masked_logits(out, mask), dim=-1)
+            if deterministic:
+                a = logp_all.argmax(-1)
+            else:
+                # Gumbel-max sampling; forbidden choices (logit -1e9) are never drawn.
+                u = torch.rand(logp_all.shape, generator=generator).clamp_(1e-12, 1.0 - 1e-7)
+                a = (logp_all - torch.log(-torch.log(u))).argmax(-1)
+        else:
+            key = "attr_mask" if stage == "attribute" else "act_mask"
+            mask = _gather_nodes(obs[key], g).bool()
+            mean = out if stage == "attribute" else out.squeeze(-1)
+            if deterministic:
+                a = mean
+            else:
+                std = self.log_std[stage].exp()
+                if stage == "control":
+                    std = std.squeeze(0)
+                a = mean + std * torch.randn(mean.shape, generator=generator)
+            a = torch.where(mask, a, torch.zeros_like(a))
+        actions = _scatter_back(a, g)
+        logp, _ = self._log_prob_entropy(stage, obs, g, out, actions)
+        return actions.numpy(), logp.numpy().astype(np.float64), value.numpy().astype(np.float64)
+
+    @torch.no_grad()
+    def value(self, stage: str, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        _, _, value = self._forward(stage, obs, actor=False)
+        return value.numpy().astype(np.float64)
+
+
+def _masked_logits(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Forbidden choices pushed to a large negative number (not -inf: stays finite)."""
+    return torch.where(mask, logits, torch.full_like(logits, -1e9))

@@ -1,0 +1,347 @@
+"""The robot design tasks: design a robot's body tree and attributes, then make it move forward.
+
+A trajectory has ``skeleton_steps`` skeleton-transform steps (one categorical action per body:
+no-op, add a child, remove), then ``attribute_steps`` attribute-transform steps (five continuous
+values per body), then the control episode in :class:`~edison.tasks.robots.env.RobotEnv`. Design
+steps earn no reward. The design moves and rules are those of :mod:`edison.tasks.robots.body`.
+
+Design observations (``N = structural_max_bodies(spec)``, padding rows zero)
+------------------------------------------------------------------------
+``nodes`` float32 ``[B, N, 9]`` (depth one-hot + the 5 stored design values), ``node_mask`` bool
+``[B, N]``, ``parent`` int64 ``[B, N]`` (-1 for the root and padding), ``slot`` int64 ``[B, N]``
+(:func:`~edison.tasks.robots.body.body_slots`), ``stage`` float32 ``[B, 3]`` (one-hot skeleton,
+attribute, control), and ``action_mask`` bool ``[B, N, 3]`` (skeleton steps; padding allows only
+the no-op) or ``attr_mask`` bool ``[B, N, 5]`` (attribute steps; False on padding).
+
+Design actions: skeleton int64 ``[B, N]``, attribute float ``[B, N, 5]``; entries of padding
+nodes (and of inert attributes) are ignored. The control stage is described in
+:mod:`edison.tasks.robots.env`.
+
+Pictures: :meth:`RobotTask.render_design` renders the design with MuJoCo's offscreen renderer
+(``MUJOCO_GL=egl`` or ``osmesa`` on a machine without a display) and falls back to a line drawing of
+the capsules projected on the task's plane (top view for 3D) where rendering is unavailable.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from typing import Any, Hashable, Sequence
+
+import mujoco
+import numpy as np
+
+from edison.core.task import DesignError, DesignTask
+from edison.tasks.robots import body as rb
+from edison.tasks.robots.env import (
+    DESIGN_FEATURES,
+    DEPTH_FEATURES,
+    N_ATTRS,
+    RobotEnv,
+    graph_observation,
+    raise_until_free,
+    robot_model_xml,
+    sim_width,
+)
+from edison.tasks.robots.specs import RobotSpec, get_spec
+
+__all__ = [
+    "GapCrosserTask",
+    "Locomotion2DTask",
+    "Locomotion3DTask",
+    "RobotTask",
+    "SwimmerTask",
+    "draw_robot",
+]
+
+RENDER_HEIGHT, RENDER_WIDTH = 240, 320
+RENDER_MODES = ("auto", "mujoco", "lines")
+_gl_state = {"broken": ""}  # set once MuJoCo rendering failed in this process
+
+
+def _count(name: str, value: Any, lo: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
+        raise ValueError(f"{name} must be an integer >= {lo}; got {value!r}")
+    return int(value)
+
+
+class RobotTask(DesignTask):
+    """One robot design task (``spec``: ``"swimmer"``, ``"locomotion2d"``, ``"locomotion3d"`` or
+    ``"gapcrosser"``).
+
+    Arguments: ``skeleton_steps`` and ``attribute_steps`` (``None``: the spec's, 5 each),
+    ``max_episode_steps`` (the control time limit), ``failure_penalty`` (the reward of the step
+    on which a design fails to build or its simulation goes unstable; that step ends the
+    episode), ``render`` (``"auto"``: MuJoCo's renderer, else the line drawing; ``"mujoco"``:
+    MuJoCo only, errors propagate; ``"lines"``: the line drawing only).
+    """
+
+    def __init__(
+        self,
+        spec: RobotSpec | str = "locomotion2d",
+        skeleton_steps: int = 5,
+        attribute_steps: int | None = None,
+        max_episode_steps: int = 1000,
+        failure_penalty: float = 0.0,
+        render: str = "auto",
+    ):
+        self.spec = s = get_spec(spec)
+        self.name = s.name
+        self.skeleton_steps = _count("skeleton_steps", skeleton_steps, 0)
+        self.attribute_steps = _count(
+            "attribute_steps", s.attribute_steps if attribute_steps is None else attribute_steps, 0
+        )
+        self.design_steps = self.skeleton_steps + self.attribute_steps
+        self.max_episode_steps = _count("max_episode_steps", max_episode_steps, 1)
+        try:
+            self.failure_penalty = float(failure_penalty)
+        except (TypeError, ValueError):
+            raise ValueError(f"failure_penalty must be a number; got {failure_penalty!r}") from None
+        if not math.isfinite(self.failure_penalty):
+            raise ValueError(f"failure_penalty must be finite; got {failure_penalty}")
+        if render not in RENDER_MODES:
+            raise ValueError(f"render must be one of {', '.join(RENDER_MODES)}; got {render!r}")
+        self.render = render
+        self.max_nodes = rb.structural_max_bodies(s)
+        self.sim_width = sim_width(s)
+        self.node_dims = {
+            "skeleton": DESIGN_FEATURES,
+            "attribute": DESIGN_FEATURES,
+            "control": DEPTH_FEATURES + self.sim_width + N_ATTRS,
+        }
+        self._null = rb.seed_robot(s)
+        self.train_defaults = {
+            "steps": 50_000_000,  # the paper's budget: 1000 iterations of 50 000 steps
+            "gamma": s.gamma,
+            "lam": 0.95,
+            "batch_size": 50_000,
+            "minibatch": 2048,
+            "epochs": 10,
+            "lr": 5e-5,
+            "critic_lr": 3e-4,
+            "clip": 0.2,
+            "max_grad_norm": 40.0,
+            "ent_coef": 0.0,
+            "num_envs": 32,
+            "eval_episodes": 4,
+        }
+
+    # -- designs -------------------------------------------------------------------------------
+    def null_design(self) -> rb.Robot:
+        return self._null
+
+    def design_key(self, design: rb.Robot) -> Hashable:
+        return rb.canonical_key(design)
+
+    def design_stage(self, step: int) -> str:
+        return "skeleton" if step < self.skeleton_steps else "attribute"
+
+    def _check(self, designs: Sequence[Any], step: int) -> list[rb.Robot]:
+        if not 0 <= step < self.design_steps:
+            raise ValueError(f"design step {step} out of range 0..{self.design_steps - 1}")
+        out = []
+        for i, d in enumerate(designs):
+            if not isinstance(d, rb.Robot) or d.spec_name != self.name:
+                what = d.spec_name if isinstance(d, rb.Robot) else type(d).__name__
+                raise DesignError(f"design {i} is not a {self.name} robot ({what})")
+            out.append(d)
+        return out
+
+    def design_observe(self, designs: Sequence[rb.Robot], step: int) -> dict[str, np.ndarray]:
+        robots = self._check(designs, step)
+        return graph_observation(robots, self.max_nodes, self.design_stage(step))
+
+    def design_apply(self, designs: Sequence[rb.Robot], step: int, actions: Any) -> list[rb.Robot]:
+        robots = self._check(designs, step)
+        a = np.asarray(actions)
+        b, N = len(robots), self.max_nodes
+        if self.design_stage(step) == "skeleton":
+            if a.shape != (b, N):
+                raise ValueError(f"skeleton actions must have shape ({b}, {N}); got {a.shape}")
+            if a.size and not np.issubdtype(a.dtype, np.integer):
+                raise ValueError(f"skeleton actions must be integers; got dtype {a.dtype}")
+            return [rb.apply_skeleton(r, a[i, : r.n_bodies]) for i, r in enumerate(robots)]
+        if a.shape != (b, N, N_ATTRS):
+            raise ValueError(f"attribute actions must have shape ({b}, {N}, {N_ATTRS}); got {a.shape}")
+        out = []
+        for i, r in enumerate(robots):
+            ai = np.asarray(a[i, : r.n_bodies], dtype=np.float64)
+            out.append(rb.apply_attributes(r, np.where(rb.attribute_mask(r), ai, 0.0)))
+        return out
+
+    # -- control ---------------------------------------------------------------------------------
+    def make_control_env(self, num_envs: int, suite: str = "train") -> RobotEnv:
+        if suite not in ("train", *self.eval_suites()):
+            raise ValueError(f"unknown suite {suite!r} for {self.name}; choose 'train' or one of {self.eval_suites()}")
+        return RobotEnv(self.spec, num_envs, self.max_episode_steps, self.failure_penalty)
+
+    def eval_suites(self) -> list[str]:
+        return ["eval"]
+
+    # -- policies ----------------------------------------------------------------------------------
+    def make_policy(self, hidden: Sequence[int], seed: int):
+        from edison.models.gnn import GraphPolicy
+
+        return GraphPolicy(node_dims=dict(self.node_dims), max_nodes=self.max_nodes, seed=seed)
+
+    # -- files and pictures --------------------------------------------------------------------------
+    def design_to_json(self, design: rb.Robot) -> dict:
+        if not isinstance(design, rb.Robot):
+            raise DesignError(f"not a robot design: {type(design).__name__}")
+        return rb.to_json(design)
+
+    def design_from_json(self, data: Any) -> rb.Robot:
+        return rb.from_json(data, spec=self.spec)
+
+    def describe_design(self, design: rb.Robot) -> str:
+        depth = max(b.depth for b in design.bodies)
+        return f"{design.n_bodies} bodies, depth {depth}"
+
+    def render_design(self, design: rb.Robot) -> np.ndarray:
+        if not isinstance(design, rb.Robot) or design.spec_name != self.name:
+            raise DesignError(f"not a {self.name} robot: {type(design).__name__}")
+        if self.render == "lines":
+            return draw_robot(design)
+        if self.render == "mujoco":
+            return self._render_mujoco(design)
+        if not _gl_state["broken"]:
+            try:
+                return self._render_mujoco(design)
+            except Exception as err:  # no GL context here: draw instead, and stop trying
+                _gl_state["broken"] = f"{type(err).__name__}: {err}"
+        return draw_robot(design)
+
+    def _render_mujoco(self, design: rb.Robot) -> np.ndarray:
+        model = mujoco.MjModel.from_xml_string(robot_model_xml(design, self.spec))
+        data = mujoco.MjData(model)
+        if self.spec.plane == "xz":
+            raise_until_free(model, data, 1, self.spec.reset_raise_step)
+        else:
+            mujoco.mj_forward(model, data)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            renderer = mujoco.Renderer(model, RENDER_HEIGHT, RENDER_WIDTH)
+        try:
+            renderer.update_scene(data, camera="track")
+            img = np.asarray(renderer.render(), dtype=np.uint8)
+        finally:
+            renderer.close()
+        return np.ascontiguousarray(img[:, :, :3])
+
+
+class SwimmerTask(RobotTask):
+    def __init__(self, **kwargs: Any):
+        super().__init__("swimmer", **kwargs)
+
+
+class Locomotion2DTask(RobotTask):
+    def __init__(self, **kwargs: Any):
+        super().__init__("locomotion2d", **kwargs)
+
+
+class Locomotion3DTask(RobotTask):
+    def __init__(self, **kwargs: Any):
+        super().__init__("locomotion3d", **kwargs)
+
+
+class GapCrosserTask(RobotTask):
+    def __init__(self, **kwargs: Any):
+        super().__init__("gapcrosser", **kwargs)
+
+
+# -- the line drawing ---------------------------------------------------------------------------------
+_BACKGROUND = np.array([246, 246, 242], dtype=np.uint8)
+_GROUND = np.array([120, 150, 120], dtype=np.uint8)
+_JOINT = np.array([40, 40, 40], dtype=np.uint8)
+_DEPTH_COLOURS = np.array([[70, 90, 160], [214, 96, 77], [230, 160, 60], [90, 160, 100]], dtype=np.uint8)
+
+
+def _capsules(robot: rb.Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """World start/end points (at ``qpos0``), radii and depths of every body's geom."""
+    spec = robot.spec
+    vals = rb.attribute_values(robot)
+    bones = rb.bone_vectors(robot)
+    starts = rb.body_starts(robot)
+    p0 = np.zeros_like(starts)
+    p1 = np.zeros_like(starts)
+    radius = np.zeros(robot.n_bodies)
+    for i in range(robot.n_bodies):
+        if i == 0 and spec.root_sphere_radius is not None:
+            p0[i] = p1[i] = starts[i]
+            radius[i] = spec.root_sphere_radius
+            continue
+        length = float(np.linalg.norm(bones[i]))
+        ext = vals[i, rb.EXT_START] if length >= rb.MIN_BONE_LENGTH else 0.0
+        d = bones[i] / length if length >= rb.MIN_BONE_LENGTH else np.zeros(3)
+        p0[i] = starts[i] - ext * d
+        p1[i] = starts[i] + bones[i]
+        radius[i] = vals[i, rb.RADIUS]
+    depth = np.array([b.depth for b in robot.bodies])
+    return p0, p1, radius, depth
+
+
+def draw_robot(robot: rb.Robot, height: int = RENDER_HEIGHT, width: int = RENDER_WIDTH) -> np.ndarray:
+    """``uint8 [height, width, 3]``: the capsules projected on the task's plane (x-z for the
+    planar tasks with gravity, x-y for Swimmer and, seen from above, for 3D), coloured by depth,
+    joints dark, with the ground line where it is in view."""
+    spec = robot.spec
+    p0, p1, radius, depth = _capsules(robot)
+    joints = rb.body_starts(robot)
+    ground = 0.0
+    if spec.plane == "xz":  # raised off the ground as at a reset
+        ground = spec.terrain.top if spec.terrain is not None else 0.0
+        low = float(np.minimum(p0[:, 2], p1[:, 2]).min() - radius.max(initial=0.0))
+        step = spec.reset_raise_step
+        lift = step * math.ceil((ground - low) / step - 1e-9) if low < ground else 0.0
+        for p in (p0, p1, joints):
+            p[:, 2] += lift
+    axes = (0, 2) if spec.plane == "xz" else (0, 1)
+    a0, a1 = p0[:, axes], p1[:, axes]
+    pts = np.concatenate([a0, a1])
+    r = np.concatenate([radius, radius])
+    lo = (pts - r[:, None]).min(axis=0)
+    hi = (pts + r[:, None]).max(axis=0)
+    if spec.plane == "xz":
+        lo[1] = min(lo[1], ground - 0.05)  # a strip of ground in view
+    span = np.maximum(hi - lo, 0.2)
+    margin = 12
+    scale = min((width - 2 * margin) / span[0], (height - 2 * margin) / span[1])
+    centre = (lo + hi) / 2
+
+    def to_px(p: np.ndarray) -> np.ndarray:  # (u, v) world -> (col, row) pixels
+        col = width / 2 + (p[..., 0] - centre[0]) * scale
+        row = height / 2 - (p[..., 1] - centre[1]) * scale
+        return np.stack([col, row], axis=-1)
+
+    img = np.empty((height, width, 3), dtype=np.uint8)
+    img[:] = _BACKGROUND
+    if spec.plane == "xz":
+        gy = int(round(height / 2 - (ground - centre[1]) * scale))
+        if 0 <= gy < height:
+            img[gy:, :] = _GROUND
+    rows, cols = np.mgrid[0:height, 0:width]
+    pix = np.stack([cols + 0.5, rows + 0.5], axis=-1).astype(np.float64)
+
+    def fill_segment(q0: np.ndarray, q1: np.ndarray, rad: float, colour: np.ndarray) -> None:
+        c0, r0 = np.floor(np.minimum(q0, q1) - rad - 1).astype(int)
+        c1, r1 = np.ceil(np.maximum(q0, q1) + rad + 1).astype(int)
+        c0, r0 = max(c0, 0), max(r0, 0)
+        c1, r1 = min(c1, width), min(r1, height)
+        if c0 >= c1 or r0 >= r1:
+            return
+        p = pix[r0:r1, c0:c1]
+        d = q1 - q0
+        dd = float(d @ d)
+        t = np.clip(((p - q0) @ d) / dd, 0.0, 1.0) if dd > 1e-12 else np.zeros(p.shape[:2])
+        near = q0 + t[..., None] * d
+        dist = np.linalg.norm(p - near, axis=-1)
+        img[r0:r1, c0:c1][dist <= rad] = colour
+
+    q0s, q1s = to_px(a0), to_px(a1)
+    for i in np.argsort(depth, kind="stable"):
+        colour = _DEPTH_COLOURS[min(int(depth[i]), len(_DEPTH_COLOURS) - 1)]
+        fill_segment(q0s[i], q1s[i], max(radius[i] * scale, 1.5), colour)
+    starts = to_px(joints[:, axes])
+    for i in range(1, robot.n_bodies):
+        fill_segment(starts[i], starts[i], 2.5, _JOINT)
+    return img
