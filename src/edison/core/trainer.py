@@ -120,23 +120,9 @@ class Trainer:
             while self.env_steps < cfg.steps:
                 self.iteration += 1
                 t0 = time.perf_counter()
-                batch = collect(self.task, self.env, self.policy, self.scheduler, cfg.batch_size, self.rng,
-                                self.torch_gen)
+                batch = self.sample()
                 t1 = time.perf_counter()
-                adv, returns = gae(batch.rewards, batch.values, batch.next_values, batch.terminated, batch.ends,
-                                   cfg.gamma, cfg.lam)
-                stages = {
-                    s: StageBatch(
-                        {k: torch.as_tensor(v) for k, v in batch.stage_obs[s].items()},
-                        torch.as_tensor(batch.stage_actions[s]),
-                    )
-                    for s in batch.stages  # in the order batch.stage_of indexes
-                }
-                ppo = ppo_update(self.policy, self.optimizer, stages, batch.stage_of, batch.index_in_stage,
-                                 batch.logp, adv, returns, batch.values, self.settings, self.ppo_rng)
-                if hasattr(self.policy, "update_normalizers"):  # running observation statistics
-                    for s in batch.stages:
-                        self.policy.update_normalizers(s, batch.stage_obs[s])
+                ppo = self.update(batch)
                 t2 = time.perf_counter()
                 self.env_steps += batch.env_steps
                 final = self.env_steps >= cfg.steps
@@ -172,6 +158,28 @@ class Trainer:
                 bar.close()
             self._close_outputs()
         return self.finish()
+
+    def sample(self):
+        """Collect one batch of whole trajectories (buffer and bandits updated as they end)."""
+        return collect(self.task, self.env, self.policy, self.scheduler, self.cfg.batch_size, self.rng,
+                       self.torch_gen)
+
+    def update(self, batch) -> dict[str, float]:
+        """GAE through design and control steps, then PPO on the batch; returns PPO statistics."""
+        cfg = self.cfg
+        adv, returns = gae(batch.rewards, batch.values, batch.next_values, batch.terminated, batch.ends,
+                           cfg.gamma, cfg.lam)
+        stages = {
+            s: StageBatch({k: torch.as_tensor(v) for k, v in batch.stage_obs[s].items()},
+                          torch.as_tensor(batch.stage_actions[s]))
+            for s in batch.stages  # in the order batch.stage_of indexes
+        }
+        ppo = ppo_update(self.policy, self.optimizer, stages, batch.stage_of, batch.index_in_stage,
+                         batch.logp, adv, returns, batch.values, self.settings, self.ppo_rng)
+        if hasattr(self.policy, "update_normalizers"):  # running observation statistics
+            for s in batch.stages:
+                self.policy.update_normalizers(s, batch.stage_obs[s])
+        return ppo
 
     # -- outputs -------------------------------------------------------------------------------
     def _columns(self) -> list[str]:

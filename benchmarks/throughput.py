@@ -1,4 +1,4 @@
-"""Throughput of training on a block task: env stepping alone, sampling, and end-to-end training.
+"""Throughput of training on any task: env stepping alone, sampling, and end-to-end training.
 
 In one run on the same task and settings it measures
 - raw env-steps/s: the vectorised control env stepped with random valid actions, no policy;
@@ -7,7 +7,8 @@ In one run on the same task and settings it measures
 and prints the ratios and the share of training time spent sampling vs updating (medians over
 iterations).
 
-    python benchmarks/throughput_blocks.py --task tetris --iterations 10 [--json out.json]
+    python benchmarks/throughput.py --task tetris --iterations 10 [--json out.json]
+    python benchmarks/throughput.py --task locomotion2d --iterations 3 --set batch_size=10000
 """
 
 from __future__ import annotations
@@ -17,17 +18,23 @@ import json
 import time
 
 import numpy as np
-import torch
 
 import edison.tasks  # noqa: F401
 from edison.config import resolve
-from edison.core.ppo import StageBatch, gae, ppo_update
-from edison.core.rollout import collect
 from edison.core.task import make_task
 from edison.core.trainer import Trainer
 
 
+def random_actions(obs: dict, rng: np.random.Generator) -> np.ndarray:
+    """Uniform random valid actions: masked categorical (block tasks) or torques in [-1, 1]."""
+    if "mask" in obs:
+        u = rng.random(obs["mask"][:, 0, :].shape) * obs["mask"][:, 0, :]
+        return u.argmax(axis=1)
+    return rng.uniform(-1.0, 1.0, size=obs["act_mask"].shape).astype(np.float32)
+
+
 def raw_env_steps_per_s(task, num_envs: int, steps: int, seed: int = 0) -> float:
+    """The environment alone (no policy): the limit sampling can approach."""
     env = task.make_control_env(num_envs, "train")
     rng = np.random.default_rng(seed)
     design = task.null_design()
@@ -36,9 +43,7 @@ def raw_env_steps_per_s(task, num_envs: int, steps: int, seed: int = 0) -> float
     done_steps, t0 = 0, time.perf_counter()
     next_seed = num_envs
     while done_steps < steps:
-        mask = env.observe(slots)["mask"][:, 0, :]
-        u = rng.random(mask.shape) * mask
-        res = env.step(slots, u.argmax(axis=1))
+        res = env.step(slots, random_actions(env.observe(slots), rng))
         done_steps += num_envs
         ended = slots[res.terminated | res.truncated]
         if ended.size:
@@ -51,23 +56,20 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--task", default="tetris")
     ap.add_argument("--iterations", type=int, default=10)
+    ap.add_argument("--raw-steps", type=int, default=50_000, help="env steps for the raw measurement")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     task = make_task(args.task)
     cfg = resolve(task.train_defaults, {"task": args.task, "steps": 10**9}, args.set)
     tr = Trainer(cfg, "/tmp/edison-throughput", task=task)
-    raw = raw_env_steps_per_s(task, cfg.num_envs, 50_000)
+    raw = raw_env_steps_per_s(task, cfg.num_envs, args.raw_steps)
     sample_rates, train_rates, shares = [], [], []
     for _ in range(args.iterations):
         t0 = time.perf_counter()
-        b = collect(task, tr.env, tr.policy, tr.scheduler, cfg.batch_size, tr.rng, tr.torch_gen)
+        b = tr.sample()
         t1 = time.perf_counter()
-        adv, ret = gae(b.rewards, b.values, b.next_values, b.terminated, b.ends, cfg.gamma, cfg.lam)
-        stages = {s: StageBatch({k: torch.as_tensor(v) for k, v in b.stage_obs[s].items()},
-                                torch.as_tensor(b.stage_actions[s])) for s in b.stages}
-        ppo_update(tr.policy, tr.optimizer, stages, b.stage_of, b.index_in_stage, b.logp, adv, ret, b.values,
-                   tr.settings, tr.ppo_rng)
+        tr.update(b)
         t2 = time.perf_counter()
         sample_rates.append(b.env_steps / (t1 - t0))
         train_rates.append(b.env_steps / (t2 - t0))
