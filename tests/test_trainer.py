@@ -158,3 +158,23 @@ def test_tasks_can_name_several_design_stages(tmp_path):
     assert rows(part) == rows(full)
     old = t.policy.actors["refine"][0].weight.detach().clone()
     assert not (Trainer.resume(full, task=TwoStageJumper()).policy.actors["refine"][0].weight == old).all()
+
+
+def test_free_slots_start_trajectories_together(tmp_path):
+    from edison.core.rollout import collect
+
+    t = Trainer(cfg(seed=0, num_envs=8), tmp_path / "x", task=JumperTask())
+    sizes = []
+    act = t.policy.act
+
+    def spy(stage, obs, deterministic, generator):
+        if stage == "design":
+            sizes.append(len(obs["x"]))
+        return act(stage, obs, deterministic, generator)
+
+    t.policy.act = spy
+    b = collect(t.task, t.env, t.policy, t.scheduler, 2000, t.rng, t.torch_gen, restart_min=4)
+    starts = sizes[:: t.task.design_steps]
+    assert starts[0] == 8 and min(starts[1:]) >= 1 and np.median(starts[1:]) >= 4
+    assert sum(starts) == len(b.trajectories)  # every started trajectory finished, none lost
+    assert b.env_steps >= 2000 and b.ends[-1]

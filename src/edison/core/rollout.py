@@ -90,8 +90,12 @@ def collect(
     batch_size: int,
     rng: np.random.Generator,
     torch_gen: Any,
+    restart_min: int = 1,
 ) -> RolloutBatch:
-    """Run trajectories until at least ``batch_size`` steps are collected; finish all of them."""
+    """Run trajectories until at least ``batch_size`` steps are collected; finish all of them.
+
+    A slot whose episode ended waits until ``restart_min`` slots are free (or none is running)
+    before new trajectories start in them, so their design steps run as batched policy calls."""
     stages = task_stages(task)
     control = len(stages) - 1
     design_stage = [stages.index(task.design_stage(t)) for t in range(task.design_steps)]
@@ -145,8 +149,10 @@ def collect(
         env.reset(slots, designs, [int(x) for x in seeds])
         steps += task.design_steps * len(slots)
 
-    active = np.ones(env.num_envs, dtype=bool)
+    active = np.zeros(env.num_envs, dtype=bool)  # slots with a running control episode
+    waiting: list[int] = []  # free slots waiting for a new trajectory
     start(np.arange(env.num_envs))
+    active[:] = True
     while active.any():
         slots = np.flatnonzero(active)
         obs = env.observe(slots)
@@ -167,15 +173,19 @@ def collect(
         ended = slots[done]
         for s in ended:
             r = running[s]
-            outcome = scheduler.record(r.arm, r.design, r.ret)
+            r.outcome = scheduler.record(r.arm, r.design, r.ret)
             finished.append((r, len(r.ids)))
-            r.outcome = outcome
             running[s] = None
-        if ended.size:
-            if steps < batch_size:
-                start(ended)
-            else:
-                active[ended] = False
+        active[ended] = False
+        waiting.extend(int(s) for s in ended)
+        if steps >= batch_size:
+            waiting.clear()  # the batch is full: no new trajectories, the running ones finish
+        elif waiting and (len(waiting) >= restart_min or not active.any()):
+            # Free slots start together, so their design steps share batched policy calls.
+            new = np.asarray(waiting)
+            waiting.clear()
+            start(new)
+            active[new] = True
 
     order = np.fromiter((i for r, _ in finished for i in r.ids), dtype=np.int64)
     stage_arr = np.asarray(g_stage, dtype=np.int64)[order]

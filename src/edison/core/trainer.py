@@ -162,7 +162,7 @@ class Trainer:
     def sample(self):
         """Collect one batch of whole trajectories (buffer and bandits updated as they end)."""
         return collect(self.task, self.env, self.policy, self.scheduler, self.cfg.batch_size, self.rng,
-                       self.torch_gen)
+                       self.torch_gen, self.cfg.restart_min)
 
     def update(self, batch) -> dict[str, float]:
         """GAE through design and control steps, then PPO on the batch; returns PPO statistics."""

@@ -123,6 +123,7 @@ class RobotTask(DesignTask):
             "max_grad_norm": 40.0,
             "ent_coef": 0.0,
             "num_envs": 32,
+            "restart_min": 8,  # start trajectories 8 at a time: batched design-stage calls
             "eval_episodes": 4,
         }
 
