@@ -192,3 +192,36 @@ def test_eval_a_given_design_file_and_bad_design_files(run_dir, tmp_path, capsys
         assert msg.startswith("edison: error: design file") and needle in msg, msg
     assert main(["eval", str(run_dir), "--design", str(tmp_path / "missing.json")]) == 2
     assert "cannot read design file" in err(capsys)
+
+
+@pytest.fixture(scope="module")
+def robot_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("robot") / "run"
+    args = ["train", "--task", "locomotion2d", "--seed", "0", "--out", str(out), "--steps", "400", "--quiet"]
+    for kv in ("batch_size=200", "num_envs=4", "minibatch=100", "epochs=1", "eval_episodes=1", "top_k=2"):
+        args += ["--set", kv]
+    for kv in ("max_episode_steps=30", "skeleton_steps=2", "attribute_steps=1"):
+        args += ["--task-arg", kv]
+    assert main(args) == 0
+    return out
+
+
+def test_export_writes_mjcf_that_mujoco_loads(robot_run, tmp_path, capsys):
+    import mujoco
+
+    out = tmp_path / "best.xml"
+    assert main(["export", str(robot_run), "--out", str(out)]) == 0
+    model = mujoco.MjModel.from_xml_path(str(out))
+    best = json.loads((robot_run / "designs" / "best_1.json").read_text())
+    assert model.nu == len(best["design"]["bodies"]) - 1  # one motor per non-root body
+    before = out.read_bytes()
+    assert main(["export", str(robot_run), "--out", str(out)]) == 2
+    assert "--overwrite" in err(capsys)
+    assert out.read_bytes() == before
+    assert main(["export", str(robot_run), "--out", str(out), "--overwrite"]) == 0
+
+
+def test_export_of_a_block_run_is_refused(run_dir, tmp_path, capsys):
+    assert main(["export", str(run_dir), "--out", str(tmp_path / "x.xml")]) == 2
+    assert "robot" in err(capsys)
+    assert not (tmp_path / "x.xml").exists()

@@ -165,6 +165,29 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    from edison.tasks.robots.export import export_mjcf
+
+    _tasks()
+    try:
+        path = export_mjcf(args.dir, args.out, rank=args.rank, overwrite=args.overwrite)
+    except FileExistsError:
+        raise UsageError(f"{args.out} already exists; pass --overwrite to replace it") from None
+    except IsADirectoryError:
+        raise UsageError(f"--out {args.out} is a folder; give a file name such as best.xml") from None
+    print(path)
+    return 0
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from edison.show import show_run
+
+    _tasks()
+    out = show_run(args.dir, out_dir=args.out, top=args.top, frames=args.frames)
+    print(json.dumps(out, indent=2, default=str))
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from edison.report import write_report
 
@@ -212,6 +235,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     s.add_argument("--task-arg", action="append", default=[], metavar="KEY=VALUE")
     s.set_defaults(fn=cmd_sweep)
+
+    x = sub.add_parser("export", help="write a robot run's best design as a standalone MJCF file")
+    x.add_argument("dir")
+    x.add_argument("--out", required=True, help="the .xml file to write")
+    x.add_argument("--rank", type=int, default=1, help="which best design (1 = the best)")
+    x.add_argument("--overwrite", action="store_true")
+    x.set_defaults(fn=cmd_export)
+
+    v = sub.add_parser("show", help="pictures of a run's best designs and an animation of the best")
+    v.add_argument("dir")
+    v.add_argument("--out", default=None, help="folder for the pictures (default DIR/show)")
+    v.add_argument("--top", type=int, default=3)
+    v.add_argument("--frames", type=int, default=120, help="control steps in the animation")
+    v.set_defaults(fn=cmd_show)
 
     r = sub.add_parser("report", help="(re)write a sweep's report.md and plots from its runs")
     r.add_argument("dir")

@@ -1,0 +1,327 @@
+"""Gymnasium environments that run one fixed robot design.
+
+:class:`RobotDesignEnv` runs a single design of one of the robot tasks (a trained design, read
+from a run's ``designs/best_{rank}.json``, or the task's seed design) in one slot of the task's
+:class:`~edison.tasks.robots.env.RobotEnv`, so a design found by EDiSon can be handed to any
+Gymnasium control learner and behaves exactly as in training (same model, rewards,
+terminations, reset noise).
+
+Spaces
+------
+* Observation: ``Box(float32, (n_bodies * F,))``, the control-stage node features of the
+  design's bodies (body 0 the root, then the design's canonical order), row after row; ``F`` is
+  ``RobotEnv.node_dim`` (depth one-hot 4, the task's simulation features, the 5 stored design
+  values; see :mod:`edison.tasks.robots.env`). Bounds are finite where the feature is bounded
+  (one-hots, design values, the clipped velocities, the quaternion, the Gap Crosser phase;
+  ``[-1, 1]`` for entries that are always 0) and infinite for positions and angles.
+* Action: ``Box(-1, 1, (n_bodies - 1,), float32)``, the torque command of each actuated body
+  (bodies ``1..n-1`` in order; actuator ``k`` drives body ``k + 1``). Commands outside
+  ``[-1, 1]`` are clipped, non-finite ones count as 0.
+
+``step`` returns ``(obs, reward, terminated, truncated, info)``; ``info`` holds the named
+reward terms (``reward_forward``, ``reward_alive``, ``reward_ctrl``, ``reward_failure``, which
+sum to the reward) and ``design_failed``, ``unstable``, ``x_position``, all as floats. The
+episode is truncated after ``max_episode_steps`` actions.
+
+Rendering: ``render_mode="rgb_array"`` renders the task's tracking camera with
+``mujoco.Renderer``. Without a display, choose MuJoCo's offscreen backend before Python starts:
+``MUJOCO_GL=egl`` (GPU) or ``MUJOCO_GL=osmesa`` (software); where no backend works,
+``render()`` raises ``RuntimeError`` saying so.
+
+Registration: importing this module (or calling :func:`register_envs`) registers
+``edison/Swimmer-v0``, ``edison/Locomotion2D-v0``, ``edison/Locomotion3D-v0`` and
+``edison/GapCrosser-v0``, so ``gymnasium.make("edison.gym:edison/Locomotion2D-v0",
+design="run/designs/best_1.json")`` works without an explicit import. They are registered with
+``max_episode_steps=1000``; ``gymnasium.make(..., max_episode_steps=K)`` can shorten episodes,
+not lengthen them past the environment's own limit (construct :class:`RobotDesignEnv` with
+``max_episode_steps=K`` for that).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+try:
+    import gymnasium
+    from gymnasium import spaces
+except ImportError as _err:  # pragma: no cover - depends on the installation
+    raise ImportError("edison.gym needs gymnasium: pip install 'gymnasium>=1.0'") from _err
+
+from edison.core.task import DesignError
+from edison.tasks.robots import body as rb
+from edison.tasks.robots.env import DEPTH_FEATURES, N_ATTRS
+from edison.tasks.robots.specs import SPECS, RobotSpec
+from edison.tasks.robots.task import _gl_state
+
+__all__ = ["ENV_IDS", "RobotDesignEnv", "load_design", "register_envs"]
+
+#: Gymnasium id -> robot task name.
+ENV_IDS: dict[str, str] = {
+    "edison/Swimmer-v0": "swimmer",
+    "edison/Locomotion2D-v0": "locomotion2d",
+    "edison/Locomotion3D-v0": "locomotion3d",
+    "edison/GapCrosser-v0": "gapcrosser",
+}
+_ENTRY_POINT = "edison.gym:RobotDesignEnv"
+_MAX_SEED = 2**31 - 1
+_NO_GL = (
+    "MuJoCo offscreen rendering is unavailable in this process ({}); "
+    "set MUJOCO_GL=egl (GPU) or MUJOCO_GL=osmesa (software) before starting Python"
+)
+
+
+def _make_robot_task(task: str, **task_args: Any):
+    import edison.tasks  # noqa: F401  (registers the built-in tasks)
+    from edison.core.task import make_task
+    from edison.tasks.robots.task import RobotTask
+
+    if not isinstance(task, str):
+        raise ValueError(f"task must be the name of a robot task; got {type(task).__name__}")
+    t = make_task(task, **task_args)
+    if not isinstance(t, RobotTask):
+        raise ValueError(f"task {task!r} is not a robot task; choose one of: {', '.join(sorted(ENV_IDS.values()))}")
+    return t
+
+
+def load_design(design: Any, task: Any) -> rb.Robot:
+    """The :class:`~edison.tasks.robots.body.Robot` that ``design`` stands for, for ``task``.
+
+    ``design``: a ``Robot``; a design JSON object (``{"spec", "bodies"}``) or a best-design file
+    object (``{"design": {...}, ...}``); a path to a JSON file holding either; or ``None`` for
+    the task's seed design. ``task`` is a robot task object. Raises
+    :class:`~edison.core.task.DesignError` for a design of another task or a broken one, and
+    ``FileNotFoundError`` for a missing file.
+    """
+    if design is None:
+        return task.null_design()
+    if isinstance(design, rb.Robot):
+        if design.spec_name != task.name:
+            raise DesignError(
+                f"the design is for task {design.spec_name!r}, not {task.name!r}; pass task={design.spec_name!r}"
+            )
+        return design
+    where = ""
+    if isinstance(design, (str, os.PathLike)):
+        path = Path(design)
+        if not path.is_file():
+            raise FileNotFoundError(f"design file {path} does not exist")
+        try:
+            design = json.loads(path.read_text(encoding="utf-8"))
+        except ValueError as err:
+            raise DesignError(f"design file {path} is not valid JSON ({err}); the file is corrupt") from None
+        where = f"design file {path}: "
+    if isinstance(design, dict) and "design" in design and "bodies" not in design:
+        design = design["design"]
+    if not isinstance(design, dict):
+        raise DesignError(
+            f"{where}a design is a Robot, a design JSON object, a best-design file object or a path to one; "
+            f"got {type(design).__name__}"
+        )
+    name = design.get("spec")
+    if isinstance(name, str) and name in SPECS and name != task.name:
+        raise DesignError(f"{where}the design is for task {name!r}, not {task.name!r}; pass task={name!r}")
+    try:
+        return task.design_from_json(design)
+    except DesignError as err:
+        raise DesignError(f"{where}{err}") from None
+
+
+def _feature_bounds(spec: RobotSpec, n: int, sim_width: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(low, high)`` float32 ``[n, F]`` of the control features (layout of ``RobotEnv``).
+
+    Entries that are always 0 get ``[-1, 1]`` (a zero-width interval draws a warning from
+    Gymnasium's checker on every ``make``).
+    """
+    f = DEPTH_FEATURES + sim_width + N_ATTRS
+    lo = np.full((n, f), -np.inf, dtype=np.float32)
+    hi = np.full((n, f), np.inf, dtype=np.float32)
+    lo[:, :DEPTH_FEATURES], hi[:, :DEPTH_FEATURES] = 0.0, 1.0
+    lo[:, DEPTH_FEATURES + sim_width :], hi[:, DEPTH_FEATURES + sim_width :] = -1.0, 1.0
+    c = float(spec.obs_velocity_clip)
+
+    def fix(rows: slice, cols: list[int], a: float, b: float) -> None:
+        for k in cols:
+            lo[rows, DEPTH_FEATURES + k] = a
+            hi[rows, DEPTH_FEATURES + k] = b
+
+    root, rest = slice(0, 1), slice(1, n)
+    if spec.plane == "xz":
+        o = 1 if spec.phase_period is not None else 0
+        if o:
+            fix(slice(0, n), [0], 0.0, 1.0)
+        fix(root, [o + 2, o + 3, o + 4], -c, c)  # [angle, height, angular velocity, vz, vx]
+        fix(rest, [o + 1, o + 3, o + 4], -1.0, 1.0)  # [q, 0, qdot, 0, 0]
+        fix(rest, [o + 2], -c, c)
+    elif spec.plane == "xy":
+        fix(root, [1, 2, 3], -c, c)  # [angle, vx, vy, angular velocity]
+        fix(rest, [1], -c, c)  # [q, qdot, 0, 0]
+        fix(rest, [2, 3], -1.0, 1.0)
+    else:
+        fix(root, [1, 2, 3, 4], -1.0, 1.0)  # [z, quaternion, qvel (6), 0, 0]
+        fix(root, list(range(5, 11)), -c, c)
+        fix(root, [11, 12], -1.0, 1.0)
+        fix(rest, list(range(11)), -1.0, 1.0)  # [0 x 11, q, qdot]
+        fix(rest, [12], -c, c)
+    return lo, hi
+
+
+class RobotDesignEnv(gymnasium.Env):
+    """One fixed robot design of a robot task as a Gymnasium environment (see the module docstring).
+
+    Arguments: ``task`` (a robot task name: ``"swimmer"``, ``"locomotion2d"``, ``"locomotion3d"``,
+    ``"gapcrosser"``), ``design`` (see :func:`load_design`; ``None``: the task's seed design),
+    ``max_episode_steps`` (the time limit in actions), ``render_mode`` (``None`` or
+    ``"rgb_array"``), ``render_width`` / ``render_height`` (pixels), and any further keyword
+    arguments of the task (e.g. ``failure_penalty``), as stored in a run's ``task_args``.
+    A design MuJoCo cannot build or place raises :class:`~edison.core.task.DesignError`.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 125}
+
+    def __init__(
+        self,
+        task: str = "locomotion2d",
+        design: Any = None,
+        max_episode_steps: int = 1000,
+        render_mode: str | None = None,
+        render_width: int = 640,
+        render_height: int = 480,
+        **task_args: Any,
+    ):
+        super().__init__()
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}; got {render_mode!r}"
+            )
+        for label, v in (("render_width", render_width), ("render_height", render_height)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"{label} must be an integer >= 1; got {v!r}")
+        self.task = _make_robot_task(task, max_episode_steps=max_episode_steps, **task_args)
+        self.robot_spec: RobotSpec = self.task.spec
+        self.robot: rb.Robot = load_design(design, self.task)
+        self.render_mode = render_mode
+        self.render_width, self.render_height = int(render_width), int(render_height)
+        self.max_episode_steps = self.task.max_episode_steps
+        self.metadata = {**type(self).metadata, "render_fps": int(round(1.0 / self.robot_spec.control_dt))}
+
+        self._env = self.task.make_control_env(1)
+        self._env.reset([0], [self.robot], [0])
+        err = self._env.slot_error(0)
+        if err:
+            raise DesignError(f"the {self.task.name} design cannot be simulated: {err}")
+        first = self._env.observe([0])
+        n = self.robot.n_bodies
+        self.n_bodies = n
+        self.node_dim = int(self._env.node_dim)
+        self._act_idx = np.flatnonzero(first["act_mask"][0])
+        self.n_actuated = int(self._act_idx.size)
+        lo, hi = _feature_bounds(self.robot_spec, n, int(self._env.sim_width))
+        self.observation_space = spaces.Box(low=lo.reshape(-1), high=hi.reshape(-1), dtype=np.float32)
+        self.action_space = spaces.Box(low=-1.0, high=1.0, shape=(self.n_actuated,), dtype=np.float32)
+        self._actions = np.zeros((1, self._env.max_nodes), dtype=np.float64)
+        self._running = False
+        self._renderer: mujoco.Renderer | None = None
+
+    # -- simulation access ------------------------------------------------------------------------
+    @property
+    def model(self) -> mujoco.MjModel | None:
+        """The simulated ``MjModel`` (``None`` where the last reset could not place the design)."""
+        sd = self._env.slot_data(0)
+        return None if sd is None else sd[0]
+
+    @property
+    def data(self) -> mujoco.MjData | None:
+        """The simulated ``MjData`` (``None`` where the last reset could not place the design)."""
+        sd = self._env.slot_data(0)
+        return None if sd is None else sd[1]
+
+    def _observe(self) -> np.ndarray:
+        nodes = self._env.observe([0])["nodes"][0, : self.n_bodies]
+        return np.ascontiguousarray(nodes, dtype=np.float32).reshape(-1)
+
+    # -- gymnasium API ------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode; ``seed`` seeds ``np_random``, which draws the simulation's reset
+        seed (the reset noise). ``options`` is accepted and unused (the design is fixed)."""
+        super().reset(seed=seed)
+        env_seed = int(self.np_random.integers(0, _MAX_SEED))
+        self._env.reset([0], [self.robot], [env_seed])
+        self._running = True
+        data = self.data
+        info = {"x_position": float(data.qpos[0]) if data is not None else 0.0}
+        return self._observe(), info
+
+    def step(self, action: Any):
+        if not self._running:
+            raise RuntimeError("the episode has ended (or never started); call reset() first")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.n_actuated,):
+            a = a.reshape(-1) if a.size == self.n_actuated else a
+        if a.shape != (self.n_actuated,):
+            raise ValueError(f"action must have shape ({self.n_actuated},); got {np.shape(action)}")
+        self._actions[0, self._act_idx] = a
+        res = self._env.step([0], self._actions)
+        terminated = bool(res.terminated[0])
+        truncated = bool(res.truncated[0])
+        if terminated or truncated:
+            self._running = False
+        info = {k: float(v[0]) for k, v in res.info.items()}
+        return self._observe(), float(res.reward[0]), terminated, truncated, info
+
+    def render(self):
+        if self.render_mode is None:
+            gymnasium.logger.warn(
+                "render() was called without a render_mode; create the environment with render_mode='rgb_array'"
+            )
+            return None
+        model, data = self.model, self.data
+        if model is None or data is None:
+            raise RuntimeError(f"nothing to render: {self._env.slot_error(0)}")
+        if self._renderer is None:
+            # A second attempt after a failed GL context can abort the process: fail fast once
+            # rendering failed anywhere in it (the design pictures share this record).
+            if _gl_state["broken"]:
+                raise RuntimeError(_NO_GL.format(_gl_state["broken"]))
+            vis = model.vis.global_
+            vis.offwidth = max(int(vis.offwidth), self.render_width)
+            vis.offheight = max(int(vis.offheight), self.render_height)
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    self._renderer = mujoco.Renderer(model, self.render_height, self.render_width)
+            except Exception as err:
+                _gl_state["broken"] = f"{type(err).__name__}: {err}"
+                raise RuntimeError(_NO_GL.format(_gl_state["broken"])) from err
+        self._renderer.update_scene(data, camera="track")
+        return np.array(self._renderer.render(), dtype=np.uint8)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            try:
+                self._renderer.close()
+            finally:
+                self._renderer = None
+
+
+def register_envs() -> list[str]:
+    """Register the robot environments with Gymnasium (again is a no-op); returns their ids."""
+    for env_id, task in ENV_IDS.items():
+        if env_id in gymnasium.registry:
+            continue
+        gymnasium.register(
+            id=env_id,
+            entry_point=_ENTRY_POINT,
+            kwargs={"task": task},
+            max_episode_steps=1000,
+        )
+    return list(ENV_IDS)
+
+
+register_envs()
