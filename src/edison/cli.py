@@ -183,7 +183,10 @@ def cmd_show(args: argparse.Namespace) -> int:
     from edison.show import show_run
 
     _tasks()
-    out = show_run(args.dir, out_dir=args.out, top=args.top, frames=args.frames)
+    out = show_run(args.dir, out_dir=args.out, top=args.top, frames=args.frames, fps=args.fps,
+                   episode_seed=args.seed)
+    for d in out.get("designs", []):
+        d.pop("design", None)  # the full design JSON stays in DIR/designs/
     print(json.dumps(out, indent=2, default=str))
     return 0
 
@@ -248,6 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--out", default=None, help="folder for the pictures (default DIR/show)")
     v.add_argument("--top", type=int, default=3)
     v.add_argument("--frames", type=int, default=120, help="control steps in the animation")
+    v.add_argument("--fps", type=int, default=30)
+    v.add_argument("--seed", type=int, default=0, help="episode seed of the animation")
     v.set_defaults(fn=cmd_show)
 
     r = sub.add_parser("report", help="(re)write a sweep's report.md and plots from its runs")

@@ -292,7 +292,7 @@ def _font(height: int):
     from PIL import ImageFont
 
     try:
-        return ImageFont.load_default(size=max(8, height // 16))
+        return ImageFont.load_default(size=max(8, min(16, height // 16)))
     except TypeError:  # an older Pillow: the fixed bitmap font
         return ImageFont.load_default()
 
@@ -535,8 +535,9 @@ def show_run(
     frames were made), ``suite``, ``episode_seed``, ``episode_return`` and ``episode_steps`` (the
     whole episode), ``episode_end`` (``"terminated"`` or ``"truncated"``), ``frames`` (in the
     animation), ``shown_return`` (over the animated steps), ``frame_ms``, ``render_s_per_frame``
-    (drawing time per frame, the policy and simulation excluded), and ``skipped`` (output name ->
-    reason). Raises ``ValueError`` for a folder that is not a run with a checkpoint.
+    (drawing time per frame, the policy and simulation excluded), ``skipped`` (output name ->
+    reason) and ``notes`` (pictures that fell back to ``render_design``, a capped frame rate).
+    Raises ``ValueError`` for a folder that is not a run with a checkpoint, and for bad arguments.
     """
     import edison.tasks  # noqa: F401  (registers the built-in tasks)
 
@@ -562,7 +563,7 @@ def show_run(
         "run_dir": str(run_dir), "out_dir": str(out), "task": getattr(task, "name", type(task).__name__),
         "iteration": trainer.iteration, "env_steps": trainer.env_steps, "ranking": ranking, "designs": [],
         "pngs": [], "gif": None, "mp4": None, "pictures": "render_design", "renderer": None, "suite": suite,
-        "episode_seed": episode_seed, "frame_ms": None, "render_s_per_frame": None, "skipped": {},
+        "episode_seed": episode_seed, "frame_ms": None, "render_s_per_frame": None, "skipped": {}, "notes": [],
     }
     env = task.make_control_env(1, suite)
     slot = np.zeros(1, dtype=np.int64)
@@ -583,7 +584,7 @@ def show_run(
 
     try:
         # -- pictures
-        notes = []
+        notes = result["notes"]
         for k, r in enumerate(ranked, start=1):
             img = None
             if mujoco_env and not gl_error:
@@ -609,8 +610,6 @@ def show_run(
                 "buffer_value": float(r.buffer_value), "description": task.describe_design(r.design),
                 "design": task.design_to_json(r.design),
             })
-        if notes:
-            result["picture_notes"] = notes
 
         # -- the episode
         best = ranked[0].design
@@ -665,7 +664,7 @@ def show_run(
             result["frame_ms"] = _write_gif(gif, images, fps)
             result["gif"] = str(gif)
             if fps > 50:
-                result["skipped"]["gif frame rate"] = f"GIF frames last at least 20 ms: {GIF_NAME} plays at 50 fps, not {fps:g}"
+                result["notes"].append(f"GIF frames last at least 20 ms: {GIF_NAME} plays at 50 fps, not {fps:g}")
             try:
                 importlib.import_module("imageio_ffmpeg")
             except ImportError:
