@@ -29,6 +29,7 @@ from typing import Any, Sequence
 import mujoco
 import numpy as np
 
+from edison.core.checkpoint import atomic_write_text
 from edison.core.task import DesignError
 from edison.tasks.robots import body as rb
 from edison.tasks.robots.env import raise_until_free, robot_model_xml
@@ -228,19 +229,6 @@ def standalone_mjcf(
     return _header(robot, spec, description, tuple(notes)) + xml[:end] + key + xml[end:]
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def export_mjcf(
     run_dir: str | os.PathLike,
     out_path: str | os.PathLike,
@@ -272,5 +260,5 @@ def export_mjcf(
     desc = entry.get("description")
     text = standalone_mjcf(robot, robot.spec, description=desc if isinstance(desc, str) else None, notes=notes)
     out.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_write_text(out, text)
+    atomic_write_text(out, text)
     return out
