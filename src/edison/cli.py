@@ -31,7 +31,10 @@ def _tasks() -> None:
 def _method(args: argparse.Namespace) -> tuple[str, float | None]:
     from edison.core.meta import check_p, parse_method
 
-    name, p = parse_method(args.method) if ":" in args.method or args.method != "fixed" else ("fixed", None)
+    if args.method == "fixed":
+        name, p = "fixed", None  # p comes from --p (checked with the rest of the config)
+    else:
+        name, p = parse_method(args.method)
     if args.p is not None:
         if p is not None and p != args.p:
             raise UsageError(f"--method {args.method} and --p {args.p} disagree; give p once")
