@@ -26,7 +26,7 @@ Conventions used by the rest of :mod:`edison.tasks.robots`:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 __all__ = [
     "GAPCROSSER",
@@ -307,30 +307,18 @@ LOCOMOTION3D = RobotSpec(
     ctrl_cost=1e-4,
 )
 
-GAPCROSSER = RobotSpec(
+# Gap Crosser is 2D Locomotion over gaps: the same body, bounds and contacts, with its own
+# terrain, discount, height limit, alive bonus and phase observation.
+GAPCROSSER = replace(
+    LOCOMOTION2D,
     name="gapcrosser",
-    plane="xz",
-    timestep=0.002,
     gamma=0.999,
-    offset_bounds=(-0.5, 0.5),
-    radius_bounds=(0.03, 0.08),
-    ext_start_bounds=(0.0, 0.5),
-    gear_bounds=(20.0, 400.0),
-    max_children=3,
-    geom_solimp=(0.8, 0.8, 0.01),
-    geom_solref=(0.02, 1.0),
-    root_friction=0.9,
-    limb_friction=2.0,
     floor=False,
     terrain=GapTerrain(),
     seed_description=LOCOMOTION2D.seed_description + "; starts on a platform of top z 0.5",
-    root_pos=(0.0, 0.0, 1.25),
-    seed=_XZ_SEED,
     min_height=1.0,  # the paper's E.1.4 (the reference's configuration agrees)
     # The facts list no upper bound for Gap Crosser; the reference's code applies its default 2.0.
     max_height=2.0,
-    max_root_angle_deg=20.0,
-    reset_noise=0.005,
     reset_raise_until_free=True,
     alive_bonus=0.1,
     phase_period=3.2,
