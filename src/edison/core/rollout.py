@@ -149,10 +149,9 @@ def collect(
         env.reset(slots, designs, [int(x) for x in seeds])
         steps += task.design_steps * len(slots)
 
-    active = np.zeros(env.num_envs, dtype=bool)  # slots with a running control episode
-    waiting: list[int] = []  # free slots waiting for a new trajectory
     start(np.arange(env.num_envs))
-    active[:] = True
+    active = np.ones(env.num_envs, dtype=bool)  # slots with a running control episode
+    waiting: list[int] = []  # free slots waiting for a new trajectory
     while active.any():
         slots = np.flatnonzero(active)
         obs = env.observe(slots)

@@ -23,8 +23,6 @@ import numpy as np
 import torch
 from torch import nn
 
-STAGES = ("design", "control")
-
 
 @dataclass(frozen=True)
 class StageSpec:
