@@ -450,3 +450,20 @@ def test_malformed_graphs_are_rejected(policy):
             policy.act("control", bad, True, None)
     with pytest.raises(ValueError):
         policy.value("attribute", obs)  # 18 features where the attribute stage expects 9
+
+
+def test_graph_stack_equals_torch_geometric_graphconv(policy):
+    """The fused neighbour sum computes what the GraphConv modules compute, values and gradients."""
+    obs = random_obs(np.random.default_rng(5), "control", [1, 3, 8, 5, 2])
+    g = build_graph(obs)
+    stack = policy.critic.gnn
+    x = torch.randn(g.valid.numel(), stack.convs[0].in_channels, generator=torch.Generator().manual_seed(0))
+    fast, ref = stack(x, g.edge_index), stack.forward_pyg(x, g.edge_index)
+    torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-6)
+    grads = []
+    for out in (fast, ref):
+        stack.zero_grad()
+        out.square().sum().backward(retain_graph=True)
+        grads.append([p.grad.clone() for p in stack.parameters()])
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)

@@ -120,31 +120,58 @@ class SlotMLP(nn.Module):
             self.weights.append(nn.Parameter(w))
             self.biases.append(nn.Parameter(b))
 
-    def forward(self, x: torch.Tensor, slot: torch.Tensor) -> torch.Tensor:
-        order = torch.argsort(slot, stable=True)
-        slots, counts = torch.unique_consecutive(slot[order], return_counts=True)
-        if slots.numel() and (int(slots[0]) < 0 or int(slots[-1]) >= self.num_slots):
-            raise ValueError(f"slots must lie in [0, {self.num_slots}), got {slots.tolist()}")
-        xs = x[order]
-        last = len(self.weights) - 1
+    def forward(self, x: torch.Tensor, groups: "SlotGroups") -> torch.Tensor:
+        if groups.slots and (groups.slots[0] < 0 or groups.slots[-1] >= self.num_slots):
+            raise ValueError(f"slots must lie in [0, {self.num_slots}), got {list(groups.slots)}")
+        if torch.is_grad_enabled():
+            # unbind once per layer: its backward stacks the per-slot gradients in one operation
+            # (indexing w[s] per slot would allocate a full-size zero gradient per slot).
+            layers = [(w.unbind(0), b.unbind(0)) for w, b in zip(self.weights, self.biases)]
+        else:  # no backward: index only the slots present
+            layers = list(zip(self.weights, self.biases))
+        last = len(layers) - 1
+        xs = x[groups.order]
         outs = []
         start = 0
-        for s, c in zip(slots.tolist(), counts.tolist()):
+        for s, c in zip(groups.slots, groups.counts):
             h = xs[start : start + c]
             start += c
-            for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            for i, (w, b) in enumerate(layers):
                 h = torch.addmm(b[s], h, w[s])
                 if i < last:
                     h = torch.tanh(h)
             outs.append(h)
         out_sorted = torch.cat(outs) if outs else x.new_zeros(0, self.weights[-1].shape[-1])
+        return out_sorted[groups.inverse]
+
+
+class SlotGroups(NamedTuple):
+    """The nodes of a batch grouped by slot: ``order`` sorts them by slot (stable), ``slots`` and
+    ``counts`` list the slots present with their node counts, ``inverse`` undoes ``order``."""
+
+    order: torch.Tensor
+    slots: tuple[int, ...]
+    counts: tuple[int, ...]
+    inverse: torch.Tensor
+
+    @staticmethod
+    def of(slot: torch.Tensor) -> "SlotGroups":
+        order = torch.argsort(slot, stable=True)
+        slots, counts = torch.unique_consecutive(slot[order], return_counts=True)
         inverse = torch.empty_like(order)
         inverse[order] = torch.arange(order.numel(), device=order.device)
-        return out_sorted[inverse]
+        return SlotGroups(order, tuple(slots.tolist()), tuple(counts.tolist()), inverse)
 
 
 class GraphStack(nn.Module):
-    """``layers`` × (GraphConv(aggr="add") → ReLU)."""
+    """``layers`` × (GraphConv(aggr="add") → ReLU).
+
+    The layers are torch_geometric ``GraphConv`` modules and hold the weights. :meth:`forward`
+    computes exactly what ``conv(x, edge_index)`` computes, ``lin_rel(sum of the neighbours'
+    features) + lin_root(x)``, with the neighbour sum as one ``index_add_`` over the edges: the
+    generic message-passing machinery costs more than the arithmetic on graphs this small
+    (``tests/test_gnn.py`` checks both agree). :meth:`forward_pyg` runs the modules themselves.
+    """
 
     def __init__(self, in_dim: int, dim: int, layers: int):
         super().__init__()
@@ -153,6 +180,14 @@ class GraphStack(nn.Module):
         )
 
     def forward(self, x: torch.Tensor, edge_index: torch.Tensor) -> torch.Tensor:
+        src, dst = edge_index[0], edge_index[1]
+        for conv in self.convs:
+            agg = x.new_zeros(x.shape).index_add_(0, dst, x.index_select(0, src))
+            out = nn.functional.linear(agg, conv.lin_rel.weight, conv.lin_rel.bias)
+            x = torch.relu(out.addmm_(x, conv.lin_root.weight.t()))
+        return x
+
+    def forward_pyg(self, x: torch.Tensor, edge_index: torch.Tensor) -> torch.Tensor:
         for conv in self.convs:
             x = torch.relu(conv(x, edge_index))
         return x
@@ -169,9 +204,9 @@ class StageActor(nn.Module):
         self.gnn = GraphStack(gnn_dim, gnn_dim, gnn_layers)
         self.head = SlotMLP(gnn_dim, hidden, out_dim, num_slots, out_scale=0.1)
 
-    def forward(self, x: torch.Tensor, edge_index: torch.Tensor, slot: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, edge_index: torch.Tensor, groups: SlotGroups) -> torch.Tensor:
         h = torch.tanh(self.pre(self.norm(x)))
-        return self.head(self.gnn(h, edge_index), slot)
+        return self.head(self.gnn(h, edge_index), groups)
 
 
 class GraphCritic(nn.Module):
@@ -208,6 +243,10 @@ class Graph(NamedTuple):
     edge_index: torch.Tensor  # int64 [2, E]: parent<->child, both directions
     root: torch.Tensor  # int64 [B]: node index of each graph's root
     slot: torch.Tensor  # int64 [M]
+
+    @property
+    def groups(self) -> SlotGroups:
+        return SlotGroups.of(self.slot)
 
 
 def build_graph(obs: Mapping[str, Any]) -> Graph:
@@ -314,44 +353,48 @@ class GraphPolicy(nn.Module):
     def _forward(self, stage: str, obs: Mapping[str, Any], actor: bool = True):
         g = build_graph(obs)
         x = self._node_features(stage, obs, g)
-        out = self.actors[stage](x, g.edge_index, g.slot) if actor else None
+        out = self.actors[stage](x, g.edge_index, g.groups) if actor else None
         value = self.critic(self._critic_input(obs, g, x), g.edge_index, g.root)
         return g, out, value
 
     # -- distributions -------------------------------------------------------------------------
-    def _log_prob_entropy(self, stage: str, obs: Mapping[str, Any], g: Graph, out: torch.Tensor,
-                          actions: Any) -> tuple[torch.Tensor, torch.Tensor]:
-        """Per-graph log-probability of ``actions`` (``[B, N, ...]``) and entropy."""
+    def _stage_mask(self, stage: str, obs: Mapping[str, Any], g: Graph) -> torch.Tensor:
+        key = {"skeleton": "action_mask", "attribute": "attr_mask", "control": "act_mask"}[stage]
+        return _gather_nodes(obs[key], g).bool()
+
+    def _log_prob_entropy(self, stage: str, mask: torch.Tensor, g: Graph, out: torch.Tensor,
+                          a: torch.Tensor, entropy: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Per-graph log-probability of the valid nodes' actions ``a`` (``[M, ...]``) and, if
+        asked, the entropy."""
+        ent = None
         if stage == "skeleton":
-            mask = _gather_nodes(obs["action_mask"], g).bool()
             logp_all = torch.log_softmax(_masked_logits(out, mask), dim=-1)
-            a = _gather_nodes(actions, g).long()
-            lp = logp_all.gather(-1, a.unsqueeze(-1)).squeeze(-1)
-            ent = -torch.where(mask, logp_all.exp() * logp_all, torch.zeros_like(logp_all)).sum(-1)
+            lp = logp_all.gather(-1, a.long().unsqueeze(-1)).squeeze(-1)
+            if entropy:
+                ent = -torch.where(mask, logp_all.exp() * logp_all, torch.zeros_like(logp_all)).sum(-1)
         else:
-            key = "attr_mask" if stage == "attribute" else "act_mask"
-            mask = _gather_nodes(obs[key], g).bool()
             log_std = self.log_std[stage]
             mean = out if stage == "attribute" else out.squeeze(-1)
             if stage == "control":
                 log_std = log_std.squeeze(0)
-            a = _gather_nodes(actions, g).float()
-            a = torch.where(mask, a, torch.zeros_like(a))  # ignored entries stay finite in the backward pass
+            a = torch.where(mask, a.float(), torch.zeros_like(mean))  # ignored entries stay finite in the backward pass
             z = (a - mean) * torch.exp(-log_std)
-            lp_e = -0.5 * z.square() - log_std - _HALF_LOG_2PI
-            ent_e = (0.5 + _HALF_LOG_2PI + log_std).expand_as(mean)
             zeros = torch.zeros_like(mean)
-            lp = torch.where(mask, lp_e, zeros)
-            ent = torch.where(mask, ent_e, zeros)
+            lp = torch.where(mask, -0.5 * z.square() - log_std - _HALF_LOG_2PI, zeros)
+            if entropy:
+                ent = torch.where(mask, (0.5 + _HALF_LOG_2PI + log_std).expand_as(mean), zeros)
             if stage == "attribute":
-                lp, ent = lp.sum(-1), ent.sum(-1)
-        return _segment_sum(lp, g.batch, g.num_graphs), _segment_sum(ent, g.batch, g.num_graphs)
+                lp = lp.sum(-1)
+                ent = ent.sum(-1) if entropy else None
+        lp = _segment_sum(lp, g.batch, g.num_graphs)
+        return lp, (_segment_sum(ent, g.batch, g.num_graphs) if entropy else None)
 
     # -- torch side (used by PPO) ----------------------------------------------------------------
     def evaluate(self, stage: str, obs: Mapping[str, Any], actions: Any):
         """``(log_prob [B], entropy [B], value [B])`` as differentiable float32 tensors."""
         g, out, value = self._forward(stage, obs)
-        logp, ent = self._log_prob_entropy(stage, obs, g, out, actions)
+        mask = self._stage_mask(stage, obs, g)
+        logp, ent = self._log_prob_entropy(stage, mask, g, out, _gather_nodes(actions, g))
         return logp, ent, value
 
     def heads(self, stage: str, obs: Mapping[str, Any]) -> dict[str, torch.Tensor]:
@@ -385,8 +428,8 @@ class GraphPolicy(nn.Module):
         if not deterministic and generator is None:
             raise ValueError("sampling needs a torch.Generator")
         g, out, value = self._forward(stage, obs)
+        mask = self._stage_mask(stage, obs, g)
         if stage == "skeleton":
-            mask = _gather_nodes(obs["action_mask"], g).bool()
             logp_all = torch.log_softmax(_masked_logits(out, mask), dim=-1)
             if deterministic:
                 a = logp_all.argmax(-1)
@@ -395,8 +438,6 @@ class GraphPolicy(nn.Module):
                 u = torch.rand(logp_all.shape, generator=generator).clamp_(1e-12, 1.0 - 1e-7)
                 a = (logp_all - torch.log(-torch.log(u))).argmax(-1)
         else:
-            key = "attr_mask" if stage == "attribute" else "act_mask"
-            mask = _gather_nodes(obs[key], g).bool()
             mean = out if stage == "attribute" else out.squeeze(-1)
             if deterministic:
                 a = mean
@@ -406,9 +447,8 @@ class GraphPolicy(nn.Module):
                     std = std.squeeze(0)
                 a = mean + std * torch.randn(mean.shape, generator=generator)
             a = torch.where(mask, a, torch.zeros_like(a))
-        actions = _scatter_back(a, g)
-        logp, _ = self._log_prob_entropy(stage, obs, g, out, actions)
-        return actions.numpy(), logp.numpy().astype(np.float64), value.numpy().astype(np.float64)
+        logp, _ = self._log_prob_entropy(stage, mask, g, out, a, entropy=False)
+        return _scatter_back(a, g).numpy(), logp.numpy().astype(np.float64), value.numpy().astype(np.float64)
 
     @torch.no_grad()
     def value(self, stage: str, obs: Mapping[str, np.ndarray]) -> np.ndarray:
