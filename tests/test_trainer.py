@@ -5,6 +5,7 @@ import shutil
 
 import numpy as np
 import pytest
+import torch
 
 from edison.config import resolve
 from edison.core.checkpoint import CheckpointError, list_checkpoints
@@ -145,7 +146,8 @@ def test_tasks_can_name_several_design_stages(tmp_path):
     task = TwoStageJumper()
     assert task_stages(task) == ("design", "refine", "control")
     t = Trainer(cfg(seed=0), tmp_path / "x", task=task)
-    b = collect(task, t.env, t.policy, t.scheduler, 200, t.rng, t.torch_gen)
+    b = collect(task, task.make_control_env(4, "train"), t.policy, t.scheduler, 200, np.random.default_rng(0),
+                torch.Generator().manual_seed(0))
     n_traj = len(b.trajectories)
     assert b.stages == ("design", "refine", "control")
     assert len(b.stage_actions["design"]) == 3 * n_traj and len(b.stage_actions["refine"]) == 2 * n_traj
@@ -173,7 +175,8 @@ def test_free_slots_start_trajectories_together(tmp_path):
         return act(stage, obs, deterministic, generator)
 
     t.policy.act = spy
-    b = collect(t.task, t.env, t.policy, t.scheduler, 2000, t.rng, t.torch_gen, restart_min=4)
+    b = collect(t.task, t.task.make_control_env(8, "train"), t.policy, t.scheduler, 2000, np.random.default_rng(0),
+                torch.Generator().manual_seed(0), restart_min=4)
     starts = sizes[:: t.task.design_steps]
     assert starts[0] == 8 and min(starts[1:]) >= 1 and np.median(starts[1:]) >= 4
     assert sum(starts) == len(b.trajectories)  # every started trajectory finished, none lost

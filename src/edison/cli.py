@@ -66,7 +66,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.resume:
         if args.task or args.out:
             raise UsageError("--resume DIR takes its settings from DIR/config.json; drop --task/--out")
-        trainer = Trainer.resume(args.resume, checkpoint=args.checkpoint, progress=not args.quiet)
+        if args.workers is not None:
+            raise UsageError("--workers is part of the run's config (it changes the results); a resumed run keeps "
+                             "its own: drop --workers")
+        trainer = Trainer.resume(args.resume, checkpoint=args.checkpoint, progress=not args.quiet,
+                                 backend=args.backend, ray_address=args.ray_address)
         if trainer.env_steps >= trainer.cfg.steps:
             summary = trainer.finish()
         else:
@@ -81,6 +85,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     user: dict[str, Any] = {"task": args.task, "method": method, "p": p, "seed": args.seed}
     if args.steps is not None:
         user["steps"] = args.steps
+    if args.workers is not None:
+        user["workers"] = args.workers
     task_args = dict(_kv(a) for a in args.task_arg)
     user["task_args"] = task_args
     try:
@@ -92,9 +98,18 @@ def cmd_train(args: argparse.Namespace) -> int:
     _check_out(out, args.overwrite)
     if out.exists() and args.overwrite:
         shutil.rmtree(out)
-    summary = Trainer(cfg, out, task=task, progress=not args.quiet).run()
+    summary = Trainer(cfg, out, task=task, progress=not args.quiet, backend=args.backend,
+                      ray_address=args.ray_address).run()
     print(json.dumps(summary, indent=2))
     return 0
+
+
+def _backend_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--backend", default="local", choices=["local", "inline", "ray"],
+                        help="where rollouts run: local (this machine: in this process with one worker, else one "
+                             "process per worker), inline (every worker in this process, for debugging), ray")
+    parser.add_argument("--ray-address", default=None, metavar="ADDRESS",
+                        help="with --backend ray: a running cluster (host:port); default: start a local one")
 
 
 def _kv(text: str) -> tuple[str, Any]:
@@ -219,6 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
     t.add_argument("--task-arg", action="append", default=[], metavar="KEY=VALUE", help="task constructor argument")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument("--workers", type=int, default=None, help="rollout workers (config key workers; default 1)")
+    _backend_args(t)
     t.set_defaults(fn=cmd_train)
 
     e = sub.add_parser("eval", help="re-evaluate a run's policies and best designs (prints JSON)")
@@ -270,12 +287,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     from edison.config import ConfigError
     from edison.core.checkpoint import CheckpointError
     from edison.core.task import DesignError
+    from edison.core.workers import WorkerError
 
     try:
         return int(args.fn(args) or 0)
     except (UsageError, ConfigError, CheckpointError, DesignError, ValueError) as e:
         print(f"edison: error: {e}", file=sys.stderr)
         return EXIT_USAGE
+    except WorkerError as e:
+        print(f"edison: error: {e}\nthe last checkpoint is intact; continue with `edison train --resume DIR`",
+              file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("edison: interrupted; continue with `edison train --resume DIR`", file=sys.stderr)
         return 130

@@ -32,6 +32,7 @@ class Config:
     num_envs: int = 16  #: control-env slots stepped together (one batched policy call per tick)
     batch_size: int = 2048  #: steps per PPO iteration (whole trajectories, so slightly more)
     restart_min: int = 1  #: free slots that start new trajectories together (all, if fewer slots)
+    workers: int = 1  #: rollout workers, each with num_envs slots; the batch is split among them
 
     # PPO
     gamma: float = 0.99  #: discount
@@ -92,7 +93,7 @@ class Config:
                 raise ConfigError(str(e)) from None
         elif self.p is not None:
             raise ConfigError(f"--p is only used by method 'fixed' (method is {self.method!r}); drop --p")
-        positive = ["steps", "num_envs", "batch_size", "restart_min", "epochs", "minibatch", "buffer_size", "bandits",
+        positive = ["steps", "num_envs", "batch_size", "restart_min", "workers", "epochs", "minibatch", "buffer_size", "bandits",
                     "bandit_window", "eval_every", "eval_episodes", "top_k", "checkpoint_every",
                     "keep_checkpoints", "torch_threads"]
         for name in positive:

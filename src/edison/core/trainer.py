@@ -16,6 +16,7 @@ A run lives in a folder: ``config.json``, ``metrics.csv``, ``tb/`` (TensorBoard)
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import logging
@@ -28,8 +29,6 @@ import numpy as np
 import torch
 
 from edison.config import Config, ConfigError
-from edison.core.bandit import BanditPopulation
-from edison.core.buffer import DesignBuffer
 from edison.core.checkpoint import (
     CheckpointError,
     atomic_write_json,
@@ -39,10 +38,10 @@ from edison.core.checkpoint import (
     save_checkpoint,
 )
 from edison.core.evaluate import Evaluator, RankedDesign
-from edison.core.meta import DesignScheduler
 from edison.core.ppo import PPOSettings, StageBatch, gae, ppo_update
-from edison.core.rollout import batch_stats, collect
+from edison.core.rollout import RolloutBatch, batch_stats
 from edison.core.task import DesignTask, make_task
+from edison.core.workers import BACKENDS, Sampler, Snapshot, make_sampler, make_scheduler, merge_shards, shard_sizes
 
 PPO_STATS = ["policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac", "explained_variance", "grad_norm"]
 #: Columns whose values depend on the machine's speed; everything else is reproducible by seed.
@@ -68,8 +67,13 @@ def _fmt(v: Any) -> str:
 class Trainer:
     """One training run. ``Trainer(config, run_dir).run()`` trains and writes the run folder."""
 
-    def __init__(self, config: Config, run_dir: str | Path, task: DesignTask | None = None, progress: bool = False):
+    def __init__(self, config: Config, run_dir: str | Path, task: DesignTask | None = None, progress: bool = False,
+                 backend: str = "local", ray_address: str | None = None):
         self.cfg = config.validate()
+        if backend not in BACKENDS:
+            raise ConfigError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
+        self.backend, self.ray_address = backend, ray_address
+        self._task_given = task is not None
         self.run_dir = Path(run_dir)
         self.progress = progress
         if task is None:
@@ -88,14 +92,11 @@ class Trainer:
             ],
             eps=1e-5,
         )
-        self.buffer = DesignBuffer(cfg.buffer_size, cfg.buffer_temperature, cfg.buffer_ema, task.design_key)
-        self.buffer.insert(task.null_design(), 0.0)  # B <- {(d_null, 0)}
-        self.bandits = BanditPopulation(cfg.bandits, cfg.bandit_window, np.random.default_rng([cfg.seed, 2]))
-        self.scheduler = DesignScheduler(cfg.method, cfg.p, self.buffer, self.bandits, task.null_design())
-        self.rng = np.random.default_rng([cfg.seed, 0])  # trajectories: arms, buffer draws, env seeds
+        self.scheduler = make_scheduler(cfg, task)
+        self.buffer, self.bandits = self.scheduler.buffer, self.scheduler.bandits
+        # Trajectories draw their random streams per (seed, iteration, worker): see core/workers.py.
         self.ppo_rng = np.random.default_rng([cfg.seed, 1])  # minibatch order
-        self.torch_gen = torch.Generator().manual_seed(cfg.seed)  # action sampling
-        self.env = task.make_control_env(cfg.num_envs, "train")
+        self.sampler: Sampler | None = None  # started at the first sample()
         self.evaluator = Evaluator(task, cfg.eval_episodes, cfg.top_k, cfg.seed)
         self.settings = PPOSettings(cfg.epochs, cfg.minibatch, cfg.clip, cfg.vf_coef, cfg.ent_coef,
                                     cfg.max_grad_norm, cfg.target_kl)
@@ -156,13 +157,34 @@ class Trainer:
         finally:
             if bar is not None:
                 bar.close()
+            self.close()
             self._close_outputs()
         return self.finish()
 
-    def sample(self):
-        """Collect one batch of whole trajectories (buffer and bandits updated as they end)."""
-        return collect(self.task, self.env, self.policy, self.scheduler, self.cfg.batch_size, self.rng,
-                       self.torch_gen, self.cfg.restart_min)
+    def sample(self) -> RolloutBatch:
+        """Collect one batch of whole trajectories on the workers, then record every finished
+        trajectory in the buffer and the bandits (worker after worker, in trajectory order)."""
+        cfg = self.cfg
+        if self.sampler is None:
+            self.sampler = make_sampler(cfg.to_json(), cfg.workers, self.backend,
+                                        task=self.task if self.backend == "local" else None,
+                                        ray_address=self.ray_address)
+        restarts = self.sampler.restarts
+        snap = Snapshot(self.iteration, self.policy.state_dict(), self.buffer.state_dict(self.task.design_to_json),
+                        self.bandits.state_dict())
+        batch = merge_shards(self.sampler.collect(snap, shard_sizes(cfg.batch_size, cfg.workers)))
+        if self.sampler.restarts > restarts:
+            self.log.warning("iteration %d: %d rollout worker(s) replaced; their shards were collected again",
+                             self.iteration, self.sampler.restarts - restarts)
+        trajectories = [dataclasses.replace(t, outcome=self.scheduler.record(t.arm, t.design, t.ret))
+                        for t in batch.trajectories]
+        return batch._replace(trajectories=trajectories)
+
+    def close(self) -> None:
+        """Stop the rollout workers (a later sample() starts them again)."""
+        if self.sampler is not None:
+            self.sampler.close()
+            self.sampler = None
 
     def update(self, batch) -> dict[str, float]:
         """GAE through design and control steps, then PPO on the batch; returns PPO statistics."""
@@ -280,9 +302,7 @@ class Trainer:
             "optimizer": self.optimizer.state_dict(),
             "buffer": self.buffer.state_dict(self.task.design_to_json),
             "bandits": self.bandits.state_dict(),
-            "rng": _rng_state(self.rng),
             "ppo_rng": _rng_state(self.ppo_rng),
-            "torch_gen": self.torch_gen.get_state(),
             "metrics": self.metrics,
             "ranked": [{"design": self.task.design_to_json(r.design), "buffer_value": r.buffer_value,
                         "eval_return": r.eval_return} for r in self.ranked],
@@ -298,9 +318,7 @@ class Trainer:
         self.optimizer.load_state_dict(state["optimizer"])
         self.buffer.load_state_dict(state["buffer"], t.design_from_json)
         self.bandits.load_state_dict(state["bandits"])
-        _set_rng_state(self.rng, state["rng"])
         _set_rng_state(self.ppo_rng, state["ppo_rng"])
-        self.torch_gen.set_state(state["torch_gen"])
         self.metrics = list(state["metrics"])
         self.ranked = []
         for r in state["ranked"]:
@@ -316,7 +334,7 @@ class Trainer:
 
     @classmethod
     def resume(cls, run_dir: str | Path, checkpoint: str | Path | None = None, progress: bool = False,
-               task: DesignTask | None = None) -> "Trainer":
+               task: DesignTask | None = None, backend: str = "local", ray_address: str | None = None) -> "Trainer":
         """Rebuild a run from its folder and its newest (or the given) checkpoint."""
         run_dir = Path(run_dir)
         cfg_path = run_dir / "config.json"
@@ -334,7 +352,7 @@ class Trainer:
         state = load_checkpoint(Path(checkpoint))
         if state.get("config") != cfg.to_json():
             raise CheckpointError(f"{checkpoint} was written by a different config than {cfg_path}")
-        trainer = cls(cfg, run_dir, task=task, progress=progress)
+        trainer = cls(cfg, run_dir, task=task, progress=progress, backend=backend, ray_address=ray_address)
         try:
             trainer.load_state_dict(state)
         except (KeyError, ValueError, RuntimeError, TypeError) as e:
@@ -373,6 +391,7 @@ class Trainer:
         return summary
 
 
-def train(config: Config, run_dir: str | Path, task: DesignTask | None = None, progress: bool = False) -> dict:
+def train(config: Config, run_dir: str | Path, task: DesignTask | None = None, progress: bool = False,
+          backend: str = "local", ray_address: str | None = None) -> dict:
     """Train one run into ``run_dir`` and return its summary (the Python entry point)."""
-    return Trainer(config, run_dir, task=task, progress=progress).run()
+    return Trainer(config, run_dir, task=task, progress=progress, backend=backend, ray_address=ray_address).run()

@@ -1,0 +1,347 @@
+"""Rollout workers: where trajectories are collected, in this process, in worker processes or on Ray.
+
+An iteration's batch is split into one *shard* per worker. Every worker holds its own task, its
+own vectorised control env and its own copy of the policy and of the design scheduler (buffer +
+bandits). For each iteration the driver sends every worker the same snapshot (policy weights and
+normalisation statistics, buffer and bandit states); worker ``w`` collects ``shard_sizes[w]``
+steps with random streams derived from ``(seed, iteration, w)`` alone. The driver then replays
+the finished trajectories into its own buffer and bandits worker after worker, in trajectory
+order, and concatenates the shards.
+
+Consequences:
+
+- a shard depends only on the snapshot and ``(seed, iteration, w)``: the same seed and worker
+  count give the same run on every backend, however the workers are scheduled;
+- a shard is accepted whole or not at all: a worker that dies is replaced and its shard is
+  collected again from the same snapshot, so no trajectory is lost or counted twice;
+- within a shard the worker's scheduler copy learns from the worker's own finished
+  trajectories, as one sequential sampler would; across workers it does so once per iteration.
+
+Backends: :class:`InlineSampler` (workers are objects in this process, run one after another;
+the default, with one worker), :class:`ProcessSampler` (one process per worker, in parallel on
+the cores) and :class:`edison.distributed.RaySampler` (Ray actors, on a cluster).
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import traceback
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from edison.core.bandit import BanditPopulation
+from edison.core.buffer import DesignBuffer
+from edison.core.meta import DesignScheduler
+from edison.core.rollout import RolloutBatch, cat_obs, collect
+from edison.core.task import DesignTask, make_task
+
+log = logging.getLogger("edison.workers")
+
+BACKENDS = ("local", "inline", "ray")
+
+
+class WorkerError(RuntimeError):
+    """A rollout worker failed in a way that replacing it does not fix (an error in the task or
+    the policy, or too many deaths in a row)."""
+
+
+def make_scheduler(cfg: Any, task: DesignTask) -> DesignScheduler:
+    """The run's design scheduler in its initial state: the buffer holds only the null design."""
+    buffer = DesignBuffer(cfg.buffer_size, cfg.buffer_temperature, cfg.buffer_ema, task.design_key)
+    buffer.insert(task.null_design(), 0.0)  # B <- {(d_null, 0)}
+    bandits = BanditPopulation(cfg.bandits, cfg.bandit_window, np.random.default_rng([cfg.seed, 2]))
+    return DesignScheduler(cfg.method, cfg.p, buffer, bandits, task.null_design())
+
+
+def shard_sizes(batch_size: int, workers: int) -> list[int]:
+    """``batch_size`` split as evenly as possible, the first workers taking the remainder."""
+    base, extra = divmod(batch_size, workers)
+    return [base + (1 if w < extra else 0) for w in range(workers)]
+
+
+def shard_streams(seed: int, iteration: int, worker: int) -> tuple[np.random.Generator, torch.Generator]:
+    """The random streams of one shard: trajectory choices / env seeds, and action sampling."""
+    rng = np.random.default_rng([seed, 3, iteration, worker])
+    torch_seed = int(np.random.SeedSequence([seed, 4, iteration, worker]).generate_state(1, np.uint64)[0] >> 1)
+    return rng, torch.Generator().manual_seed(torch_seed)
+
+
+@dataclass
+class Snapshot:
+    """What every worker needs at the start of an iteration (picklable)."""
+
+    iteration: int
+    policy: dict[str, Any]  # state_dict (weights and normalisation statistics)
+    buffer: dict[str, Any]  # DesignBuffer.state_dict (designs as JSON)
+    bandits: dict[str, Any]
+
+
+@dataclass
+class Shard:
+    worker: int
+    iteration: int
+    batch: RolloutBatch
+
+
+class RolloutWorker:
+    """One worker: a task, its control env, a policy and a scheduler, rebuilt from the config."""
+
+    def __init__(self, config_json: dict[str, Any], index: int, task: DesignTask | None = None):
+        from edison.config import Config
+
+        self.cfg = Config.from_json(config_json)
+        self.index = index
+        if task is None:
+            import edison.tasks  # noqa: F401  (registers the built-in tasks in a fresh process)
+
+            task = make_task(self.cfg.task, **self.cfg.task_args)
+        self.task = task
+        self.policy = self.task.make_policy(self.cfg.hidden, self.cfg.seed)
+        self.env = self.task.make_control_env(self.cfg.num_envs, "train")
+        self.scheduler = make_scheduler(self.cfg, self.task)
+
+    def collect(self, snap: Snapshot, size: int) -> Shard:
+        t = self.task
+        self.policy.load_state_dict(snap.policy)
+        self.scheduler.buffer.load_state_dict(snap.buffer, t.design_from_json)
+        self.scheduler.bandits.load_state_dict(snap.bandits)
+        rng, gen = shard_streams(self.cfg.seed, snap.iteration, self.index)
+        batch = collect(t, self.env, self.policy, self.scheduler, size, rng, gen, self.cfg.restart_min)
+        return Shard(self.index, snap.iteration, batch)
+
+
+def merge_shards(shards: Sequence[Shard]) -> RolloutBatch:
+    """The shards' batches one after another (worker order), as one batch."""
+    batches = [s.batch for s in sorted(shards, key=lambda s: s.worker)]
+    if len(batches) == 1:
+        return batches[0]
+    stages = batches[0].stages
+    offsets = {s: 0 for s in stages}
+    index_parts = []
+    for b in batches:
+        if b.stages != stages:
+            raise ValueError("shards of one iteration must have the same stages")
+        stage_rows = np.array([offsets[s] for s in stages], dtype=np.int64)
+        index_parts.append(b.index_in_stage + stage_rows[b.stage_of])
+        for s in stages:
+            offsets[s] += len(b.stage_actions[s])
+    cat = lambda name: np.concatenate([getattr(b, name) for b in batches])  # noqa: E731
+    return RolloutBatch(
+        stages=stages,
+        stage_obs={s: cat_obs([b.stage_obs[s] for b in batches if len(b.stage_actions[s])]) for s in stages},
+        stage_actions={s: np.concatenate([b.stage_actions[s] for b in batches if len(b.stage_actions[s])])
+                       if offsets[s] else batches[0].stage_actions[s] for s in stages},
+        stage_of=cat("stage_of"),
+        index_in_stage=np.concatenate(index_parts),
+        rewards=cat("rewards"),
+        values=cat("values"),
+        next_values=cat("next_values"),
+        terminated=cat("terminated"),
+        ends=cat("ends"),
+        logp=cat("logp"),
+        trajectories=[tr for b in batches for tr in b.trajectories],
+        env_steps=sum(b.env_steps for b in batches),
+    )
+
+
+class Sampler:
+    """Collects the shards of one iteration on ``workers`` workers."""
+
+    workers: int
+    #: worker replacements so far (a dead worker's shard is collected again)
+    restarts: int = 0
+
+    def collect(self, snap: Snapshot, sizes: Sequence[int]) -> list[Shard]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> "Sampler":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+class InlineSampler(Sampler):
+    """Workers as objects in this process, one after another. With one worker this is plain
+    sequential sampling; with ``n`` it gives exactly the shards ``n`` parallel workers give."""
+
+    def __init__(self, config_json: dict[str, Any], workers: int, task: DesignTask | None = None):
+        self.workers = workers
+        self._workers = [RolloutWorker(config_json, w, task) for w in range(workers)]
+
+    def collect(self, snap: Snapshot, sizes: Sequence[int]) -> list[Shard]:
+        return [w.collect(snap, n) for w, n in zip(self._workers, sizes)]
+
+
+# -- worker processes ---------------------------------------------------------------------------
+def _process_main(conn, config_json: dict[str, Any], index: int) -> None:
+    """A worker process: build once, then answer collect requests until told to stop."""
+    torch.set_num_threads(1)
+    try:
+        worker = RolloutWorker(config_json, index)
+    except BaseException:  # noqa: BLE001 - reported to the driver, which raises it
+        conn.send(("error", traceback.format_exc()))
+        return
+    conn.send(("ready", None))
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        snap, size = msg
+        try:
+            conn.send(("ok", worker.collect(snap, size)))
+        except BaseException:  # noqa: BLE001
+            conn.send(("error", traceback.format_exc()))
+
+
+def _last_line(text: str) -> str:
+    lines = [ln for ln in str(text).strip().splitlines() if ln.strip()]
+    return lines[-1] if lines else ""
+
+
+class ProcessSampler(Sampler):
+    """One worker process per worker (``spawn``ed, one torch thread each), collecting in parallel.
+
+    A worker process that dies (killed, out of memory) is replaced by a new one and its shard
+    collected again from the same snapshot; the event is logged and counted in ``restarts``. An
+    exception inside a worker is raised here as :class:`WorkerError` with the worker's traceback.
+    """
+
+    def __init__(self, config_json: dict[str, Any], workers: int, max_restarts: int = 3):
+        self.config_json = config_json
+        self.workers = workers
+        self.max_restarts = max_restarts
+        self.restarts = 0
+        self._ctx = mp.get_context("spawn")
+        self._procs: list[Any] = [None] * workers
+        self._conns: list[Any] = [None] * workers
+        try:
+            for w in range(workers):
+                self._start(w)
+            for w in range(workers):
+                self._wait_ready(w)
+        except BaseException:
+            self.close()
+            raise
+
+    def _start(self, w: int) -> None:
+        parent, child = self._ctx.Pipe()
+        p = self._ctx.Process(target=_process_main, args=(child, self.config_json, w), daemon=True,
+                              name=f"edison-rollout-{w}")
+        p.start()
+        child.close()
+        self._procs[w], self._conns[w] = p, parent
+
+    def _wait_ready(self, w: int) -> None:
+        status, payload = self._recv(w)
+        if status == "error":
+            raise WorkerError(f"rollout worker {w} could not start: {_last_line(payload)}\n{payload}")
+        if status == "dead":
+            raise WorkerError(f"rollout worker {w} died while starting (exit code {self._procs[w].exitcode})")
+
+    def _recv(self, w: int) -> tuple[str, Any]:
+        try:
+            return self._conns[w].recv()
+        except (EOFError, OSError, ConnectionError):
+            return "dead", None
+
+    def pids(self) -> list[int]:
+        return [p.pid for p in self._procs]
+
+    def collect(self, snap: Snapshot, sizes: Sequence[int]) -> list[Shard]:
+        pending = list(range(self.workers))
+        shards: dict[int, Shard] = {}
+        deaths = 0
+        while pending:
+            sent = []
+            for w in pending:
+                try:
+                    self._conns[w].send((snap, sizes[w]))
+                    sent.append(w)
+                except (BrokenPipeError, OSError):
+                    pass  # found dead below
+            retry = []
+            for w in pending:
+                status, payload = self._recv(w) if w in sent else ("dead", None)
+                if status == "ok":
+                    shards[w] = payload
+                elif status == "error":
+                    raise WorkerError(f"rollout worker {w} failed in iteration {snap.iteration}: "
+                                      f"{_last_line(payload)}\n{payload}")
+                else:
+                    deaths += 1
+                    code = self._procs[w].exitcode if self._procs[w] is not None else None
+                    log.warning("rollout worker %d died in iteration %d (exit code %s); replacing it and "
+                                "collecting its shard again", w, snap.iteration, code)
+                    if deaths > self.max_restarts * self.workers:
+                        raise WorkerError(f"rollout workers died {deaths} times in iteration {snap.iteration}; "
+                                          "giving up (is the machine out of memory?)")
+                    self._replace(w)
+                    retry.append(w)
+            pending = retry
+        return [shards[w] for w in range(self.workers)]
+
+    def _replace(self, w: int) -> None:
+        p = self._procs[w]
+        if p is not None and p.is_alive():
+            p.kill()
+        if p is not None:
+            p.join(timeout=5)
+        try:
+            self._conns[w].close()
+        except OSError:
+            pass
+        self.restarts += 1
+        self._start(w)
+        self._wait_ready(w)
+
+    def close(self) -> None:
+        for w, conn in enumerate(self._conns):
+            if conn is None:
+                continue
+            try:
+                conn.send(None)
+            except (BrokenPipeError, OSError):
+                pass
+        for w, p in enumerate(self._procs):
+            if p is None:
+                continue
+            p.join(timeout=5)
+            if p.is_alive():
+                p.kill()
+                p.join(timeout=5)
+            try:
+                self._conns[w].close()
+            except OSError:
+                pass
+        self._procs = [None] * self.workers
+        self._conns = [None] * self.workers
+
+
+def make_sampler(config_json: dict[str, Any], workers: int, backend: str = "local", task: DesignTask | None = None,
+                 ray_address: str | None = None) -> Sampler:
+    """The sampler of a run: ``local`` with one worker runs in this process, with more in worker
+    processes; ``inline`` runs every worker in this process, one after another (the same shards,
+    for debugging); ``ray`` runs the workers as Ray actors (``ray_address`` of a running cluster,
+    or a local one started for the run)."""
+    if backend == "inline":
+        return InlineSampler(config_json, workers, task)
+    if backend == "local":
+        if workers == 1:
+            return InlineSampler(config_json, 1, task)
+        return ProcessSampler(config_json, workers)
+    if backend == "ray":
+        from edison.distributed import RaySampler
+
+        return RaySampler(config_json, workers, ray_address)
+    raise ValueError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")

@@ -1,0 +1,113 @@
+"""Rollout workers: shards merge losslessly, every backend gives the same run, dead workers are replaced."""
+
+from __future__ import annotations
+
+import csv
+import logging
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import edison.tasks  # noqa: F401
+from edison.config import resolve
+from edison.core.task import make_task
+from edison.core.trainer import TIMING_COLUMNS, Trainer
+from edison.core.workers import (InlineSampler, ProcessSampler, Snapshot, WorkerError, make_sampler, merge_shards,
+                                 shard_sizes)
+
+SMALL = {"steps": 3000, "batch_size": 1000, "minibatch": 250, "epochs": 2, "hidden": [32, 32], "num_envs": 8,
+         "eval_episodes": 2, "top_k": 2, "checkpoint_every": 1}
+
+
+def cfg(**kw):
+    user = {"task": "tetris", **SMALL, **kw}
+    return resolve(make_task("tetris").train_defaults, user)
+
+
+def rows(run_dir):
+    with open(run_dir / "metrics.csv") as f:
+        return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in csv.DictReader(f)]
+
+
+def snapshot(trainer, iteration=1):
+    return Snapshot(iteration, trainer.policy.state_dict(), trainer.buffer.state_dict(trainer.task.design_to_json),
+                    trainer.bandits.state_dict())
+
+
+def test_shard_sizes_split_the_batch():
+    assert shard_sizes(10, 3) == [4, 3, 3] and sum(shard_sizes(2048, 7)) == 2048 and shard_sizes(5, 1) == [5]
+
+
+def test_merged_shards_keep_every_transition_in_place(tmp_path):
+    c = cfg(workers=3)
+    t = Trainer(c, tmp_path / "r")
+    with InlineSampler(c.to_json(), 3, t.task) as sampler:
+        shards = sampler.collect(snapshot(t), shard_sizes(c.batch_size, 3))
+    merged = merge_shards(shards)
+    assert merged.env_steps == sum(s.batch.env_steps for s in shards) >= c.batch_size
+    assert len(merged.trajectories) == sum(len(s.batch.trajectories) for s in shards)
+    i = 0
+    for s in shards:
+        b = s.batch
+        for j in range(len(b.rewards)):
+            stage = b.stages[b.stage_of[j]]
+            assert merged.stages[merged.stage_of[i]] == stage and merged.rewards[i] == b.rewards[j]
+            for k, v in b.stage_obs[stage].items():
+                np.testing.assert_array_equal(merged.stage_obs[stage][k][merged.index_in_stage[i]], v[b.index_in_stage[j]])
+            np.testing.assert_array_equal(merged.stage_actions[stage][merged.index_in_stage[i]],
+                                          b.stage_actions[stage][b.index_in_stage[j]])
+            i += 1
+    assert i == len(merged.rewards) and merged.ends[-1]
+    # different workers draw different streams
+    assert shards[0].batch.trajectories[0].design != shards[1].batch.trajectories[0].design or \
+        not np.array_equal(shards[0].batch.rewards[:50], shards[1].batch.rewards[:50])
+
+
+def test_worker_processes_give_the_inline_run_and_resume_exactly(tmp_path):
+    Trainer(cfg(workers=2), tmp_path / "inline", backend="inline").run()
+    Trainer(cfg(workers=2), tmp_path / "proc", backend="local").run(stop_after=1)
+    Trainer.resume(tmp_path / "proc", backend="local").run()
+    a, b = rows(tmp_path / "inline"), rows(tmp_path / "proc")
+    assert len(a) == 3 and a == b
+    Trainer(cfg(workers=1), tmp_path / "one").run()
+    assert rows(tmp_path / "one") != a  # the worker count is part of the run
+
+
+def test_a_killed_worker_is_replaced_and_its_shard_collected_again(tmp_path, caplog):
+    c = cfg(workers=2, batch_size=8000)
+    t = Trainer(c, tmp_path / "r")
+    snap = snapshot(t)
+    sizes = shard_sizes(c.batch_size, 2)
+    with InlineSampler(c.to_json(), 2, t.task) as inline:
+        expected = inline.collect(snap, sizes)
+    sampler = ProcessSampler(c.to_json(), 2)
+    try:
+        victim = sampler.pids()[1]
+        killer = threading.Timer(0.3, os.kill, (victim, signal.SIGKILL))
+        killer.start()
+        with caplog.at_level(logging.WARNING, logger="edison.workers"):
+            t0 = time.perf_counter()
+            got = sampler.collect(snap, sizes)
+        killer.join()
+        assert time.perf_counter() - t0 > 0.3  # the kill landed during the collection
+        assert sampler.restarts == 1 and sampler.pids()[1] != victim
+        assert any("rollout worker 1 died" in r.message for r in caplog.records)
+        for e, g in zip(expected, got):  # nothing lost, nothing twice: the very same shards
+            assert g.batch.env_steps == e.batch.env_steps
+            np.testing.assert_array_equal(g.batch.rewards, e.batch.rewards)
+            assert [x.key for x in g.batch.trajectories] == [x.key for x in e.batch.trajectories]
+        again = sampler.collect(snap, sizes)  # the replacement keeps working
+        np.testing.assert_array_equal(again[1].batch.rewards, expected[1].batch.rewards)
+    finally:
+        sampler.close()
+
+
+def test_a_worker_that_cannot_start_says_why():
+    c = cfg(workers=2).to_json()
+    c["task"] = "no-such-task"
+    with pytest.raises(WorkerError, match="could not start: ValueError: unknown task .no-such-task"):
+        make_sampler(c, 2, "local")
