@@ -69,8 +69,18 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.workers is not None:
             raise UsageError("--workers is part of the run's config (it changes the results); a resumed run keeps "
                              "its own: drop --workers")
-        trainer = Trainer.resume(args.resume, checkpoint=args.checkpoint, progress=not args.quiet,
-                                 backend=args.backend, ray_address=args.ray_address)
+        from edison.core.checkpoint import list_checkpoints
+
+        if args.checkpoint is None and (Path(args.resume) / "config.json").is_file() \
+                and not list_checkpoints(args.resume):
+            # Stopped before its first checkpoint: nothing to keep, so the run starts over.
+            print(f"edison: {args.resume} has no checkpoint yet; starting the run from the beginning",
+                  file=sys.stderr)
+            trainer = Trainer(Trainer.read_config(args.resume), args.resume, progress=not args.quiet,
+                              backend=args.backend, ray_address=args.ray_address)
+        else:
+            trainer = Trainer.resume(args.resume, checkpoint=args.checkpoint, progress=not args.quiet,
+                                     backend=args.backend, ray_address=args.ray_address)
         if trainer.env_steps >= trainer.cfg.steps:
             summary = trainer.finish()
         else:
@@ -179,7 +189,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     _tasks()
     run_sweep(task=args.task, methods=args.methods, seeds=args.seeds, steps=args.steps, out=Path(args.out),
               jobs=args.jobs, overrides=args.set, task_args=[_kv(a) for a in args.task_arg],
-              overwrite=args.overwrite, threshold=args.threshold, check_out=_check_out)
+              overwrite=args.overwrite, threshold=args.threshold, check_out=_check_out,
+              backend=args.backend, ray_address=args.ray_address)
     return 0
 
 
@@ -257,6 +268,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--overwrite", action="store_true")
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     s.add_argument("--task-arg", action="append", default=[], metavar="KEY=VALUE")
+    s.add_argument("--backend", default="local", choices=["local", "ray"],
+                   help="local: --jobs runs at a time on this machine; ray: every run a Ray task on the cluster")
+    s.add_argument("--ray-address", default=None, metavar="ADDRESS",
+                   help="with --backend ray: a running cluster (host:port); default: start a local one")
     s.set_defaults(fn=cmd_sweep)
 
     x = sub.add_parser("export", help="write a robot run's best design as a standalone MJCF file")
@@ -285,7 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from edison.config import ConfigError
-    from edison.core.checkpoint import CheckpointError
+    from edison.core.checkpoint import CheckpointError, OutputError
     from edison.core.task import DesignError
     from edison.core.workers import WorkerError
 
@@ -294,6 +309,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UsageError, ConfigError, CheckpointError, DesignError, ValueError) as e:
         print(f"edison: error: {e}", file=sys.stderr)
         return EXIT_USAGE
+    except OutputError as e:
+        print(f"edison: error: {e}", file=sys.stderr)
+        return 1
     except WorkerError as e:
         print(f"edison: error: {e}\nthe last checkpoint is intact; continue with `edison train --resume DIR`",
               file=sys.stderr)

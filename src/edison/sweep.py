@@ -42,12 +42,13 @@ def plan(methods: str, seeds: int) -> list[tuple[str, str, float | None, int]]:
     return out
 
 
-def _command(task: str, name: str, p: float | None, seed: int, steps: int | None, folder: Path,
-             overrides: list[str], task_args: list[tuple[str, Any]]) -> list[str]:
+def _train_args(task: str, name: str, p: float | None, seed: int, steps: int | None, folder: Path, where: str,
+                overrides: list[str], task_args: list[tuple[str, Any]]) -> list[str]:
+    """The arguments of ``edison train`` for one run: resume ``folder`` if it has a checkpoint,
+    else start it; ``where`` is the run folder's path as the command will see it."""
     if list_checkpoints(folder):
-        return [sys.executable, "-m", "edison.cli", "train", "--resume", str(folder), "--quiet"]
-    cmd = [sys.executable, "-m", "edison.cli", "train", "--task", task, "--method", name, "--seed", str(seed),
-           "--out", str(folder), "--quiet", "--overwrite"]
+        return ["--resume", where, "--quiet"]
+    cmd = ["--task", task, "--method", name, "--seed", str(seed), "--out", where, "--quiet", "--overwrite"]
     if p is not None:
         cmd += ["--p", repr(p)]
     if steps is not None:
@@ -61,7 +62,11 @@ def _command(task: str, name: str, p: float | None, seed: int, steps: int | None
 
 def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path, jobs: int | None = None,
               overrides: list[str] = (), task_args: list[tuple[str, Any]] = (), overwrite: bool = False,
-              threshold: float | None = None, check_out: Callable[[Path, bool], None] | None = None) -> Path:
+              threshold: float | None = None, check_out: Callable[[Path, bool], None] | None = None,
+              backend: str = "local", ray_address: str | None = None) -> Path:
+    """Run every (method, seed) pair not finished yet, then write the report. ``backend="local"``
+    runs ``jobs`` runs at a time as processes here; ``"ray"`` submits every run as a Ray task to
+    the cluster (which schedules them on its CPUs) and unpacks each run folder here when it ends."""
     from edison.core.task import make_task
     from edison.report import write_report
 
@@ -82,10 +87,20 @@ def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path,
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(spec_path, spec)
 
+    if backend not in ("local", "ray"):
+        raise ValueError(f"unknown backend {backend!r}; choose local or ray")
     todo = [(r, run_folder(out, r[0], r[3])) for r in runs]
     todo = [(r, f) for r, f in todo if not (f / "summary.json").is_file()]
-    jobs = jobs or os.cpu_count() or 1
-    print(f"sweep {task}: {len(runs)} runs, {len(runs) - len(todo)} already finished, {jobs} in parallel", flush=True)
+    if backend == "ray":
+        from edison.distributed import remote_runner
+
+        submit, wait = remote_runner(ray_address)
+        jobs = max(len(todo), 1)  # all submitted; the cluster runs as many at once as it has CPUs
+        where = "on Ray"
+    else:
+        jobs = jobs or os.cpu_count() or 1
+        where = f"{jobs} in parallel"
+    print(f"sweep {task}: {len(runs)} runs, {len(runs) - len(todo)} already finished, {where}", flush=True)
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     failures = []
 
@@ -93,9 +108,17 @@ def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path,
         label, name, p, seed = r
         folder.parent.mkdir(parents=True, exist_ok=True)
         t0 = time.time()
-        with open(folder.parent / f"seed{seed}.log", "a") as log:
-            rc = subprocess.call(_command(task, name, p, seed, steps, folder, list(overrides), list(task_args)),
-                                 stdout=log, stderr=subprocess.STDOUT, env=env)
+        log_path = folder.parent / f"seed{seed}.log"
+        if backend == "ray":
+            args = _train_args(task, name, p, seed, steps, folder, "{RUN}", list(overrides), list(task_args))
+            rc, output = wait(submit(args, folder), folder)
+            with open(log_path, "a") as log:
+                log.write(output)
+        else:
+            args = _train_args(task, name, p, seed, steps, folder, str(folder), list(overrides), list(task_args))
+            with open(log_path, "a") as log:
+                rc = subprocess.call([sys.executable, "-m", "edison.cli", "train", *args],
+                                     stdout=log, stderr=subprocess.STDOUT, env=env)
         return f"{label}/seed{seed}", rc, time.time() - t0
 
     with ThreadPoolExecutor(max_workers=jobs) as pool:

@@ -11,6 +11,7 @@ import io
 import json
 import os
 import re
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -25,12 +26,27 @@ class CheckpointError(RuntimeError):
     """A checkpoint that cannot be read or does not belong to this run."""
 
 
+class OutputError(RuntimeError):
+    """The run's folder cannot be written (disk full, not writable); the message names the last
+    intact checkpoint."""
+
+
+#: Fault injection for the crash tests: a process whose environment names a file here kills
+#: itself (SIGKILL) halfway through writing that file, leaving a half-written temporary file.
+KILL_DURING_WRITE = "EDISON_KILL_DURING_WRITE"
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     try:
         with open(tmp, "wb") as f:
+            if os.environ.get(KILL_DURING_WRITE) == path.name:
+                f.write(data[: len(data) // 2])
+                f.flush()
+                os.fsync(f.fileno())
+                os.kill(os.getpid(), signal.SIGKILL)
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
@@ -58,6 +74,26 @@ def atomic_write_json(path: Path, obj: Any) -> None:
 
 def checkpoint_path(run_dir: Path, iteration: int) -> Path:
     return Path(run_dir) / "checkpoints" / f"ckpt_{iteration:06d}.pt"
+
+
+def remove_stale_temporaries(folder: Path) -> list[Path]:
+    """Delete the temporary files that writers killed mid-write left behind (``.NAME.tmpPID``
+    whose process is gone), anywhere under ``folder``. Returns what was removed."""
+    removed = []
+    for p in Path(folder).rglob(".*.tmp*"):
+        pid = p.name.rpartition(".tmp")[2]
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)
+            continue  # its writer is still running
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue
+        p.unlink(missing_ok=True)
+        removed.append(p)
+    return removed
 
 
 def list_checkpoints(run_dir: Path) -> list[Path]:

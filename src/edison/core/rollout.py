@@ -21,6 +21,11 @@ from edison.core.meta import SCRATCH, DesignScheduler
 from edison.core.task import ControlEnv, DesignTask, Obs, Policy, task_stages
 
 
+#: ``StepResult.info`` flags that are counted per batch (and so appear in the metrics): a design
+#: that did not build, a simulation that went unstable.
+FAILURE_KEYS = ("design_failed", "unstable")
+
+
 def cat_obs(chunks: list[Obs]) -> Obs:
     """Concatenate batched observation dicts along the batch dimension."""
     if not chunks:
@@ -70,6 +75,7 @@ class RolloutBatch(NamedTuple):
     logp: np.ndarray
     trajectories: list[TrajectoryInfo]
     env_steps: int
+    failures: dict[str, int] = {}  # steps whose info flagged each of FAILURE_KEYS
 
 
 @dataclass
@@ -124,6 +130,7 @@ def collect(
         return np.arange(start, start + n)
 
     running: list[_Running | None] = [None] * env.num_envs
+    failures = {k: 0 for k in FAILURE_KEYS}
     finished: list[tuple[_Running, int]] = []
     steps = 0
 
@@ -157,6 +164,9 @@ def collect(
         obs = env.observe(slots)
         actions, logp, values = policy.act("control", obs, False, torch_gen)
         res = env.step(slots, actions)
+        for k in FAILURE_KEYS:
+            if k in res.info:
+                failures[k] += int(np.count_nonzero(res.info[k]))
         done = res.terminated | res.truncated
         ids = add(control, obs, actions, logp, values, res.reward, res.terminated, done)
         steps += len(slots)
@@ -213,6 +223,7 @@ def collect(
         logp=np.asarray(g_logp)[order],
         trajectories=trajectories,
         env_steps=steps,
+        failures=failures,
     )
 
 
@@ -225,6 +236,8 @@ def batch_stats(batch: RolloutBatch) -> dict[str, float]:
         "trajectories": float(len(rets)),
         "frac_scratch": float(scratch.mean()),
         "unique_designs": float(len({t.key for t in batch.trajectories})),
+        "failed_designs": float(batch.failures.get("design_failed", 0)),
+        "unstable_episodes": float(batch.failures.get("unstable", 0)),
     }
 
 

@@ -31,6 +31,8 @@ import torch
 from edison.config import Config, ConfigError
 from edison.core.checkpoint import (
     CheckpointError,
+    OutputError,
+    remove_stale_temporaries,
     atomic_write_json,
     atomic_write_text,
     list_checkpoints,
@@ -113,7 +115,24 @@ class Trainer:
     # -- the loop ------------------------------------------------------------------------------
     def run(self, stop_after: int | None = None) -> dict[str, Any] | None:
         """Train until ``steps``; returns the summary. ``stop_after`` stops (as if interrupted)
-        after that many iterations in total, leaving a checkpoint, and returns None."""
+        after that many iterations in total, leaving a checkpoint, and returns None.
+
+        A write that fails (disk full, folder not writable) stops the run with an
+        :class:`OutputError` naming the newest intact checkpoint; nothing written before is
+        damaged, since every file is replaced atomically."""
+        try:
+            return self._run(stop_after)
+        except OSError as e:
+            raise self._output_error(e) from None
+
+    def _output_error(self, e: OSError) -> "OutputError":
+        found = list_checkpoints(self.run_dir)
+        last = (f"the last good checkpoint, {found[-1]}, is intact: make room (or fix the folder) and continue "
+                f"with `edison train --resume {self.run_dir}`") if found else "no checkpoint was written yet"
+        what = f"{e.strerror or e}" + (f": {e.filename}" if e.filename else "")
+        return OutputError(f"cannot write the run's files ({what}); {last}")
+
+    def _run(self, stop_after: int | None) -> dict[str, Any] | None:
         self._open_outputs()
         cfg = self.cfg
         bar = self._progress_bar()
@@ -209,10 +228,11 @@ class Trainer:
         bandit = ["arm0_count", "arm1_count", "arm0_value", "arm1_value"] if self.cfg.method == "edison" else []
         return (["iteration", "env_steps", "wall_s", "env_steps_per_s", "train_return", "train_return_max"]
                 + evals + ["top1_return", "topk_mean", "p", "frac_scratch", "buffer_size", "buffer_best_value",
-                           "trajectories", "unique_designs"] + PPO_STATS + bandit + ["sample_s", "update_s", "eval_s"])
+                           "trajectories", "unique_designs", "failed_designs", "unstable_episodes"] + PPO_STATS + bandit + ["sample_s", "update_s", "eval_s"])
 
     def _open_outputs(self) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        stale = remove_stale_temporaries(self.run_dir)  # left by a writer killed mid-write
         atomic_write_json(self.run_dir / "config.json", self.cfg.to_json())
         handler = logging.FileHandler(self.run_dir / "train.log")
         handler.setFormatter(logging.Formatter("%(asctime)s %(message)s"))
@@ -227,6 +247,8 @@ class Trainer:
             self._writer = None
         self.log.info("start at iteration %d (%d env steps): %s", self.iteration, self.env_steps,
                       json.dumps(self.cfg.to_json()))
+        for p in stale:
+            self.log.info("removed %s, a file whose writer was killed mid-write", p.relative_to(self.run_dir))
 
     def _close_outputs(self) -> None:
         if self._writer is not None:
@@ -332,18 +354,24 @@ class Trainer:
         self.log.info("checkpoint %s", path.name)
         return path
 
+    @staticmethod
+    def read_config(run_dir: str | Path) -> Config:
+        """The config a run folder was started with."""
+        cfg_path = Path(run_dir) / "config.json"
+        if not cfg_path.is_file():
+            raise ConfigError(f"{run_dir} has no config.json: it is not an edison run folder")
+        try:
+            return Config.from_json(json.loads(cfg_path.read_text()))
+        except (json.JSONDecodeError, TypeError) as e:
+            raise ConfigError(f"{cfg_path} is not a valid config ({e}); the run cannot be resumed") from None
+
     @classmethod
     def resume(cls, run_dir: str | Path, checkpoint: str | Path | None = None, progress: bool = False,
                task: DesignTask | None = None, backend: str = "local", ray_address: str | None = None) -> "Trainer":
         """Rebuild a run from its folder and its newest (or the given) checkpoint."""
         run_dir = Path(run_dir)
         cfg_path = run_dir / "config.json"
-        if not cfg_path.is_file():
-            raise ConfigError(f"{run_dir} has no config.json: it is not an edison run folder")
-        try:
-            cfg = Config.from_json(json.loads(cfg_path.read_text()))
-        except (json.JSONDecodeError, TypeError) as e:
-            raise ConfigError(f"{cfg_path} is not a valid config ({e}); the run cannot be resumed") from None
+        cfg = cls.read_config(run_dir)
         if checkpoint is None:
             found = list_checkpoints(run_dir)
             if not found:

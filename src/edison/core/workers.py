@@ -145,6 +145,7 @@ def merge_shards(shards: Sequence[Shard]) -> RolloutBatch:
         logp=cat("logp"),
         trajectories=[tr for b in batches for tr in b.trajectories],
         env_steps=sum(b.env_steps for b in batches),
+        failures={k: sum(b.failures.get(k, 0) for b in batches) for k in batches[0].failures},
     )
 
 

@@ -1,0 +1,226 @@
+"""The Ray backend: rollout workers as Ray actors, sweep runs as Ray tasks.
+
+Ray is an optional dependency (``pip install "edison[ray]"``); nothing else in edison imports it.
+
+- :class:`RaySampler` holds one actor per rollout worker (one CPU each). Every iteration the
+  snapshot is put in the object store once and every actor collects its shard from it (see
+  ``edison.core.workers``: same seed and worker count, same run as the local backend). An actor
+  that dies is replaced and its shard collected again.
+- :func:`run_remote` runs one ``edison train`` command as a Ray task in a scratch folder on
+  whichever node Ray picks and returns the run folder as a tar archive, which the sweep unpacks
+  into its own output folder. An unfinished run folder travels the other way, so a sweep
+  resumed on Ray continues its runs from their checkpoints.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import os
+import socket
+import tarfile
+from pathlib import Path
+from typing import Any, Sequence
+
+from edison.core.workers import RolloutWorker, Sampler, Shard, Snapshot, WorkerError
+
+log = logging.getLogger("edison.workers")
+
+
+def require_ray():
+    try:
+        import ray
+    except ImportError:
+        raise WorkerError('the ray backend needs Ray: pip install "edison[ray]" (or pip install ray)') from None
+    return ray
+
+
+def connect(address: str | None, num_cpus: int | None = None) -> bool:
+    """Connect to the cluster at ``address`` (or start a local one). Returns whether this call
+    connected (and so should disconnect)."""
+    ray = require_ray()
+    if ray.is_initialized():
+        return False
+    kwargs: dict[str, Any] = {"ignore_reinit_error": True, "logging_level": logging.WARNING,
+                              "log_to_driver": False}
+    if address:
+        _check_reachable(address)
+        kwargs["address"] = address
+    elif num_cpus is not None:
+        kwargs["num_cpus"] = num_cpus
+    # Workers import edison from the same installation as the driver: no runtime_env upload.
+    try:
+        ray.init(**kwargs)
+    except (ConnectionError, RuntimeError, ValueError) as e:
+        where = address or "a new local cluster"
+        raise WorkerError(f"cannot connect to the Ray cluster at {where}: {e}. Start one with "
+                          "`ray start --head` and pass its address (host:port) with --ray-address") from None
+    return True
+
+
+def _check_reachable(address: str, timeout: float = 5.0) -> None:
+    """Fail fast with a clear message when nothing listens at ``host:port`` (Ray itself retries
+    for minutes)."""
+    if address == "auto" or "://" in address:
+        return
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit():
+        raise WorkerError(f"--ray-address must be host:port (got {address!r}), e.g. 127.0.0.1:6379")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as e:
+        raise WorkerError(f"no Ray cluster answers at {address} ({e.strerror or e}). Start one with "
+                          "`ray start --head` and pass the address it prints with --ray-address") from None
+
+
+class _RayWorker:
+    """The actor: a :class:`RolloutWorker` with one torch thread."""
+
+    def __init__(self, config_json: dict[str, Any], index: int):
+        import torch
+
+        torch.set_num_threads(1)
+        self.worker = RolloutWorker(config_json, index)
+
+    def pid(self) -> int:
+        return os.getpid()
+
+    def collect(self, snap: Snapshot, size: int) -> Shard:
+        return self.worker.collect(snap, size)
+
+
+class RaySampler(Sampler):
+    """One Ray actor per rollout worker."""
+
+    def __init__(self, config_json: dict[str, Any], workers: int, address: str | None = None,
+                 max_restarts: int = 3):
+        self.ray = require_ray()
+        self._owns = connect(address, num_cpus=None)
+        self.config_json = config_json
+        self.workers = workers
+        self.max_restarts = max_restarts
+        self.restarts = 0
+        self._cls = self.ray.remote(num_cpus=1, max_restarts=0)(_RayWorker)
+        self._actors = [self._new(w) for w in range(workers)]
+        try:
+            self.ray.get([a.pid.remote() for a in self._actors])  # built, or the construction error
+        except self.ray.exceptions.RayActorError as e:
+            self.close()
+            raise WorkerError(f"a Ray rollout worker could not start: {e}") from None
+
+    def _new(self, w: int):
+        return self._cls.options(name=None).remote(self.config_json, w)
+
+    def pids(self) -> list[int]:
+        return self.ray.get([a.pid.remote() for a in self._actors])
+
+    def collect(self, snap: Snapshot, sizes: Sequence[int]) -> list[Shard]:
+        ray = self.ray
+        ref = ray.put(snap)
+        pending = {w: self._actors[w].collect.remote(ref, sizes[w]) for w in range(self.workers)}
+        shards: dict[int, Shard] = {}
+        deaths = 0
+        while pending:
+            retry = {}
+            for w, fut in pending.items():
+                try:
+                    shards[w] = ray.get(fut)
+                except ray.exceptions.RayActorError as e:  # the actor's process died
+                    deaths += 1
+                    log.warning("Ray rollout worker %d died in iteration %d (%s); replacing it and collecting "
+                                "its shard again", w, snap.iteration, type(e).__name__)
+                    if deaths > self.max_restarts * self.workers:
+                        raise WorkerError(f"Ray rollout workers died {deaths} times in iteration "
+                                          f"{snap.iteration}; giving up") from None
+                    try:
+                        ray.kill(self._actors[w])
+                    except Exception:  # noqa: BLE001 - already gone
+                        pass
+                    self._actors[w] = self._new(w)
+                    self.restarts += 1
+                    retry[w] = self._actors[w].collect.remote(ref, sizes[w])
+                except ray.exceptions.RayTaskError as e:
+                    raise WorkerError(f"Ray rollout worker {w} failed in iteration {snap.iteration}: {e}") from None
+            pending = retry
+        return [shards[w] for w in range(self.workers)]
+
+    def close(self) -> None:
+        for a in getattr(self, "_actors", []):
+            try:
+                self.ray.kill(a)
+            except Exception:  # noqa: BLE001
+                pass
+        self._actors = []
+        if getattr(self, "_owns", False):
+            self.ray.shutdown()
+            self._owns = False
+
+
+# -- sweep runs as Ray tasks ----------------------------------------------------------------------
+def pack(folder: Path) -> bytes:
+    """A run folder as a gzipped tar archive (paths relative to the folder)."""
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w:gz") as tar:
+        for p in sorted(folder.rglob("*")):
+            tar.add(p, arcname=str(p.relative_to(folder)), recursive=False)
+    return buf.getvalue()
+
+
+def unpack(data: bytes, folder: Path) -> None:
+    """Unpack an archive made by :func:`pack` into ``folder`` (refusing paths that leave it)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    root = folder.resolve()
+    with tarfile.open(fileobj=io.BytesIO(data), mode="r:gz") as tar:
+        for m in tar.getmembers():
+            target = (folder / m.name).resolve()
+            if root != target and root not in target.parents:
+                raise ValueError(f"archive member {m.name!r} would leave {folder}")
+        tar.extractall(folder, filter="data")
+
+
+def _remote_run(argv: list[str], folder_archive: bytes | None) -> tuple[int, bytes, str]:
+    """Run ``edison train`` (argv after ``train``, with ``{RUN}`` for the run folder) in a scratch
+    folder; returns (exit code, the run folder packed, the command's output)."""
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="edison-run-") as tmp:
+        run = Path(tmp) / "run"
+        if folder_archive is not None:
+            unpack(folder_archive, run)
+        cmd = [sys.executable, "-m", "edison.cli", "train"] + [a.replace("{RUN}", str(run)) for a in argv]
+        env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+        data = pack(run) if run.exists() else b""
+        return proc.returncode, data, proc.stdout.replace(str(run), "{RUN}")
+
+
+def remote_runner(address: str | None):
+    """A function ``run(argv, folder) -> (exit code, output)`` that runs ``edison train`` as a Ray
+    task (one CPU) and unpacks its run folder into ``folder``."""
+    ray = require_ray()
+    connect(address)
+    task = ray.remote(num_cpus=1, max_retries=2)(_remote_run)
+
+    def submit(argv: list[str], folder: Path):
+        archive = pack(folder) if folder.exists() and any(folder.iterdir()) else None
+        return task.remote(argv, archive)
+
+    def wait(ref, folder: Path) -> tuple[int, str]:
+        code, data, output = ray.get(ref)
+        if data:
+            tmp = folder.with_name(folder.name + ".incoming")
+            if tmp.exists():
+                import shutil
+
+                shutil.rmtree(tmp)
+            unpack(data, tmp)
+            if folder.exists():
+                import shutil
+
+                shutil.rmtree(folder)
+            tmp.rename(folder)
+        return code, output.replace("{RUN}", str(folder))
+
+    return submit, wait
