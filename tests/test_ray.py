@@ -45,7 +45,7 @@ def cluster(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ray")
     old_token = os.environ.get("RAY_AUTH_TOKEN")
     os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_worker_niceness="0")  # Ray starts workers at nice 15
     subprocess.run([ray_bin, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(port),
                     "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats",
                     "--temp-dir", str(tmp)], check=True, env=env, capture_output=True)

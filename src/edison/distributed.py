@@ -46,8 +46,12 @@ def connect(address: str | None, num_cpus: int | None = None) -> bool:
     if address:
         _check_reachable(address)
         kwargs["address"] = address
-    elif num_cpus is not None:
-        kwargs["num_cpus"] = num_cpus
+    else:
+        # A cluster started here: its workers at normal priority (Ray's default niceness is 15,
+        # which starves them next to any other busy process).
+        os.environ.setdefault("RAY_worker_niceness", "0")
+        if num_cpus is not None:
+            kwargs["num_cpus"] = num_cpus
     # Workers import edison from the same installation as the driver: no runtime_env upload.
     try:
         ray.init(**kwargs)
