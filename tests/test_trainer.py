@@ -181,3 +181,22 @@ def test_free_slots_start_trajectories_together(tmp_path):
     assert starts[0] == 8 and min(starts[1:]) >= 1 and np.median(starts[1:]) >= 4
     assert sum(starts) == len(b.trajectories)  # every started trajectory finished, none lost
     assert b.env_steps >= 2000 and b.ends[-1]
+
+
+def test_resume_takes_checkpoints_from_before_a_setting_existed_but_not_other_configs(tmp_path):
+    import json
+
+    run = tmp_path / "r"
+    Trainer(cfg(seed=0), run, task=JumperTask()).run(stop_after=1)
+    ck = list_checkpoints(run)[-1]
+    state = torch.load(ck, weights_only=True)
+    del state["config"]["workers"]  # written before the setting existed: its default applies
+    torch.save(state, ck)
+    on_disk = json.loads((run / "config.json").read_text())
+    del on_disk["workers"]
+    (run / "config.json").write_text(json.dumps(on_disk))
+    assert Trainer.resume(run, task=JumperTask()).iteration == 1
+    state["config"]["seed"] = 1
+    torch.save(state, ck)
+    with pytest.raises(CheckpointError, match="different config"):
+        Trainer.resume(run, task=JumperTask())

@@ -378,7 +378,11 @@ class Trainer:
                 raise CheckpointError(f"{run_dir} has no checkpoint to resume from; start it again with --overwrite")
             checkpoint = found[-1]
         state = load_checkpoint(Path(checkpoint))
-        if state.get("config") != cfg.to_json():
+        try:  # compared with defaults filled in, so runs from before a setting existed still load
+            written = Config.from_json(state.get("config")).to_json()
+        except (ConfigError, TypeError):
+            written = None
+        if written != cfg.to_json():
             raise CheckpointError(f"{checkpoint} was written by a different config than {cfg_path}")
         trainer = cls(cfg, run_dir, task=task, progress=progress, backend=backend, ray_address=ray_address)
         try:
