@@ -128,9 +128,13 @@ JSON = st.recursive(
 @given(data=st.data(), junk=JSON)
 def test_random_design_files(name, data, junk):
     """Arbitrary JSON is either a design or a DesignError that says what is wrong."""
-    task = task_of(name)
+    load_and_run(task_of(name), junk, data)
+
+
+def load_and_run(task, doc, data):
+    """A design file is a design that runs, or a DesignError with a message."""
     try:
-        d = task.design_from_json(junk)
+        d = task.design_from_json(doc)
     except DesignError as e:
         assert str(e)
         return
@@ -180,12 +184,7 @@ def test_mutated_design_files(name, data):
     doc = json.loads(json.dumps(task.design_to_json(designs[0])))
     for _ in range(data.draw(st.integers(1, 3))):
         doc = _mutate(data, doc)
-    try:
-        d = task.design_from_json(doc)
-    except DesignError as e:
-        assert str(e)
-        return
-    check_designs_run(task, [d], data)
+    load_and_run(task, doc, data)
 
 
 class ShakyEnv(RobotEnv):
