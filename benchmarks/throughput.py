@@ -9,6 +9,10 @@ iterations).
 
     python benchmarks/throughput.py --task tetris --iterations 10 [--json out.json]
     python benchmarks/throughput.py --task locomotion2d --iterations 3 --set batch_size=10000
+
+It also counts the PPO update's floating-point operations per env step (matmuls, with torch's
+FlopCounterMode) and the GFLOP/s the update reached: the update's speed limit on this machine is
+the second over the first.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import numpy as np
 import edison.tasks  # noqa: F401
 from edison.config import resolve
 from edison.core.task import make_task
+from edison.core.checkpoint import list_checkpoints, load_checkpoint
 from edison.core.trainer import Trainer
 
 
@@ -33,13 +38,15 @@ def random_actions(obs: dict, rng: np.random.Generator) -> np.ndarray:
     return rng.uniform(-1.0, 1.0, size=obs["act_mask"].shape).astype(np.float32)
 
 
-def raw_env_steps_per_s(task, num_envs: int, steps: int, seed: int = 0) -> float:
-    """The environment alone (no policy): the limit sampling can approach."""
+def raw_env_steps_per_s(task, num_envs: int, steps: int, designs: list, seed: int = 0) -> float:
+    """The environment alone (no policy) on ``designs`` (used in turn): the limit sampling can
+    approach."""
     env = task.make_control_env(num_envs, "train")
     rng = np.random.default_rng(seed)
-    design = task.null_design()
     slots = np.arange(num_envs)
-    env.reset(slots, [design] * num_envs, list(range(num_envs)))
+    turn = iter(range(10**12))
+    pick = lambda k: [designs[next(turn) % len(designs)] for _ in range(k)]  # noqa: E731
+    env.reset(slots, pick(num_envs), list(range(num_envs)))
     done_steps, t0 = 0, time.perf_counter()
     next_seed = num_envs
     while done_steps < steps:
@@ -47,7 +54,7 @@ def raw_env_steps_per_s(task, num_envs: int, steps: int, seed: int = 0) -> float
         done_steps += num_envs
         ended = slots[res.terminated | res.truncated]
         if ended.size:
-            env.reset(ended, [design] * ended.size, list(range(next_seed, next_seed + ended.size)))
+            env.reset(ended, pick(ended.size), list(range(next_seed, next_seed + ended.size)))
             next_seed += ended.size
     return done_steps / (time.perf_counter() - t0)
 
@@ -59,13 +66,34 @@ def main() -> None:
     ap.add_argument("--raw-steps", type=int, default=50_000, help="env steps for the raw measurement")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--from-run", default=None, metavar="DIR",
+                    help="start from a run's newest checkpoint (its policy, buffer and bandits; the task "
+                         "and settings are the run's, then --set): trained robots live longer and grow")
     args = ap.parse_args()
-    task = make_task(args.task)
-    cfg = resolve(task.train_defaults, {"task": args.task, "steps": 10**9}, args.set)
+    start = None
+    if args.from_run:
+        start = load_checkpoint(list_checkpoints(args.from_run)[-1])
+        base = Trainer.read_config(args.from_run).to_json()
+        base.pop("workers", None)  # the measurement's own, like batch_size and num_envs
+        args.task = base["task"]
+        task = make_task(args.task, **base["task_args"])
+        cfg = resolve({}, {**base, "steps": 10**9}, args.set)
+    else:
+        task = make_task(args.task)
+        cfg = resolve(task.train_defaults, {"task": args.task, "steps": 10**9}, args.set)
     tr = Trainer(cfg, "/tmp/edison-throughput", task=task)
-    raw = raw_env_steps_per_s(task, cfg.num_envs, args.raw_steps)
+    if start is not None:
+        tr.policy.load_state_dict(start["policy"])
+        tr.optimizer.load_state_dict(start["optimizer"])
+        tr.buffer.load_state_dict(start["buffer"], task.design_from_json)
+        tr.bandits.load_state_dict(start["bandits"])
+        tr.iteration = int(start["iteration"])
+    warm = tr.sample()  # starts the workers; its designs are the raw measurement's
+    designs = [t.design for t in warm.trajectories]
+    raw = raw_env_steps_per_s(task, cfg.num_envs, args.raw_steps, designs)
     sample_rates, train_rates, shares = [], [], []
     for _ in range(args.iterations):
+        tr.iteration += 1
         t0 = time.perf_counter()
         b = tr.sample()
         t1 = time.perf_counter()
@@ -74,8 +102,12 @@ def main() -> None:
         sample_rates.append(b.env_steps / (t1 - t0))
         train_rates.append(b.env_steps / (t2 - t0))
         shares.append((t1 - t0) / (t2 - t0))
+    tr.close()
     out = {
         "task": args.task,
+        "from_run": args.from_run,
+        "workers": cfg.workers,
+        "mean_episode_steps": float(np.mean([t.length for t in warm.trajectories])),
         "num_envs": cfg.num_envs,
         "batch_size": cfg.batch_size,
         "torch_threads": cfg.torch_threads,
@@ -86,6 +118,19 @@ def main() -> None:
     }
     out["sampling_over_raw"] = out["sampling_env_steps_per_s"] / raw
     out["train_over_raw"] = out["train_env_steps_per_s"] / raw
+    # How much arithmetic the PPO update is: floating-point operations (matmuls, as counted by
+    # torch's FlopCounterMode) per env step of the batch, and the rate the update achieved.
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        tr.update(b)
+    t0 = time.perf_counter()
+    tr.update(b)
+    dt = time.perf_counter() - t0
+    flops = counter.get_total_flops()
+    out["update_gflop_per_env_step"] = flops / b.env_steps / 1e9
+    out["update_gflop_per_s"] = flops / dt / 1e9
+    out["update_env_steps_per_s"] = b.env_steps / dt
     w = max(len(k) for k in out)
     for k, v in out.items():
         print(f"{k:<{w}}  {v:.4g}" if isinstance(v, float) else f"{k:<{w}}  {v}")
