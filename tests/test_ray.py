@@ -85,7 +85,7 @@ def test_a_killed_ray_worker_is_replaced_and_its_shard_collected_again(cluster, 
     from edison.distributed import RaySampler
 
     c = resolve(make_task("tetris").train_defaults,
-                {"task": "tetris", "steps": 3000, "batch_size": 8000, "hidden": [32, 32], "num_envs": 8, "workers": 2})
+                {"task": "tetris", "steps": 3000, "batch_size": 40000, "hidden": [32, 32], "num_envs": 8, "workers": 2})
     t = Trainer(c, tmp_path / "r")
     snap = Snapshot(1, t.policy.state_dict(), t.buffer.state_dict(t.task.design_to_json), t.bandits.state_dict())
     sizes = shard_sizes(c.batch_size, 2)
@@ -96,8 +96,10 @@ def test_a_killed_ray_worker_is_replaced_and_its_shard_collected_again(cluster, 
         victim = sampler.pids()[0]
         killer = threading.Timer(0.5, os.kill, (victim, signal.SIGKILL))
         killer.start()
+        t0 = time.perf_counter()
         got = sampler.collect(snap, sizes)
         killer.join()
+        assert time.perf_counter() - t0 > 0.5  # the kill landed during the collection
         assert sampler.restarts == 1 and sampler.pids()[0] != victim
         for e, g in zip(expected, got):
             assert g.batch.env_steps == e.batch.env_steps

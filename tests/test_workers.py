@@ -78,7 +78,7 @@ def test_worker_processes_give_the_inline_run_and_resume_exactly(tmp_path):
 
 
 def test_a_killed_worker_is_replaced_and_its_shard_collected_again(tmp_path, caplog):
-    c = cfg(workers=2, batch_size=8000)
+    c = cfg(workers=2, batch_size=40000)  # long enough (seconds) for the kill to land mid-collection
     t = Trainer(c, tmp_path / "r")
     snap = snapshot(t)
     sizes = shard_sizes(c.batch_size, 2)
