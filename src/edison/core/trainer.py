@@ -186,7 +186,7 @@ class Trainer:
         cfg = self.cfg
         if self.sampler is None:
             self.sampler = make_sampler(cfg.to_json(), cfg.workers, self.backend,
-                                        task=self.task if self.backend == "local" else None,
+                                        task=self.task if self.backend in ("local", "inline") else None,
                                         ray_address=self.ray_address)
         restarts = self.sampler.restarts
         snap = Snapshot(self.iteration, self.policy.state_dict(), self.buffer.state_dict(self.task.design_to_json),
