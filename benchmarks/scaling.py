@@ -30,6 +30,7 @@ import edison.tasks  # noqa: F401
 from edison.config import resolve
 from edison.core.task import make_task
 from edison.core.trainer import Trainer
+from throughput import timed_iterations  # benchmarks/ is the script's folder
 
 
 def measure(task_name: str, overrides: list[str], workers: int, backend: str, iterations: int,
@@ -39,17 +40,8 @@ def measure(task_name: str, overrides: list[str], workers: int, backend: str, it
     with tempfile.TemporaryDirectory() as tmp:
         tr = Trainer(cfg, tmp, task=task, backend=backend, ray_address=address)
         try:
-            samples, trains = [], []
-            for i in range(iterations + 1):  # the first one warms up (worker start, model cache)
-                tr.iteration += 1
-                t0 = time.perf_counter()
-                b = tr.sample()
-                t1 = time.perf_counter()
-                tr.update(b)
-                t2 = time.perf_counter()
-                if i:
-                    samples.append(b.env_steps / (t1 - t0))
-                    trains.append(b.env_steps / (t2 - t0))
+            timed_iterations(tr, 1)  # warms up (worker start, model cache)
+            samples, trains, _, _ = timed_iterations(tr, iterations)
         finally:
             tr.close()
     return {"sampling_env_steps_per_s": float(np.median(samples)), "train_env_steps_per_s": float(np.median(trains))}

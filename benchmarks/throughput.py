@@ -59,6 +59,24 @@ def raw_env_steps_per_s(task, num_envs: int, steps: int, designs: list, seed: in
     return done_steps / (time.perf_counter() - t0)
 
 
+def timed_iterations(tr: Trainer, iterations: int):
+    """``iterations`` of sample + PPO update (no evaluation): per iteration the sampling and the
+    training env-steps/s and the share of the time spent sampling; and the last batch."""
+    sample_rates, train_rates, shares = [], [], []
+    b = None
+    for _ in range(iterations):
+        tr.iteration += 1
+        t0 = time.perf_counter()
+        b = tr.sample()
+        t1 = time.perf_counter()
+        tr.update(b)
+        t2 = time.perf_counter()
+        sample_rates.append(b.env_steps / (t1 - t0))
+        train_rates.append(b.env_steps / (t2 - t0))
+        shares.append((t1 - t0) / (t2 - t0))
+    return sample_rates, train_rates, shares, b
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--task", default="tetris")
@@ -91,17 +109,7 @@ def main() -> None:
     warm = tr.sample()  # starts the workers; its designs are the raw measurement's
     designs = [t.design for t in warm.trajectories]
     raw = raw_env_steps_per_s(task, cfg.num_envs, args.raw_steps, designs)
-    sample_rates, train_rates, shares = [], [], []
-    for _ in range(args.iterations):
-        tr.iteration += 1
-        t0 = time.perf_counter()
-        b = tr.sample()
-        t1 = time.perf_counter()
-        tr.update(b)
-        t2 = time.perf_counter()
-        sample_rates.append(b.env_steps / (t1 - t0))
-        train_rates.append(b.env_steps / (t2 - t0))
-        shares.append((t1 - t0) / (t2 - t0))
+    sample_rates, train_rates, shares, b = timed_iterations(tr, args.iterations)
     tr.close()
     out = {
         "task": args.task,

@@ -17,6 +17,7 @@ from __future__ import annotations
 import io
 import logging
 import os
+import shutil
 import socket
 import tarfile
 from pathlib import Path
@@ -113,7 +114,7 @@ class RaySampler(Sampler):
             raise WorkerError(f"a Ray rollout worker could not start: {e}") from None
 
     def _new(self, w: int):
-        return self._cls.options(name=None).remote(self.config_json, w)
+        return self._cls.remote(self.config_json, w)
 
     def pids(self) -> list[int]:
         return self.ray.get([a.pid.remote() for a in self._actors])
@@ -215,15 +216,9 @@ def remote_runner(address: str | None):
         code, data, output = ray.get(ref)
         if data:
             tmp = folder.with_name(folder.name + ".incoming")
-            if tmp.exists():
-                import shutil
-
-                shutil.rmtree(tmp)
+            shutil.rmtree(tmp, ignore_errors=True)
             unpack(data, tmp)
-            if folder.exists():
-                import shutil
-
-                shutil.rmtree(folder)
+            shutil.rmtree(folder, ignore_errors=True)
             tmp.rename(folder)
         return code, output.replace("{RUN}", str(folder))
 
