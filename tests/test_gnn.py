@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from edison.core.ppo import PPOSettings, StageBatch, ppo_update
-from edison.models.gnn import GraphPolicy, RunningNorm, build_graph
+from edison.models.gnn import GraphPolicy, RunningNorm, build_graph, tanh
 
 NODE_DIMS = {"skeleton": 9, "attribute": 9, "control": 18}
 MAX_NODES = 8
@@ -269,7 +269,9 @@ def test_deterministic_is_the_mode_and_sampling_is_seeded(policy):
         else:
             cm = obs["attr_mask"] if stage == "attribute" else obs["act_mask"]
             want = np.where(cm, heads["mean"].numpy(), 0.0)
-            np.testing.assert_array_equal(a, want.astype(np.float32))
+            # act() computes only the counted nodes' outputs, heads() all: equal up to rounding
+            np.testing.assert_allclose(a, want.astype(np.float32), rtol=0, atol=1e-7)
+            assert (a[~cm] == 0).all()
         state = torch.random.get_rng_state()
         s1 = policy.act(stage, obs, False, torch.Generator().manual_seed(11))
         s2 = policy.act(stage, obs, False, torch.Generator().manual_seed(11))
@@ -467,3 +469,67 @@ def test_graph_stack_equals_torch_geometric_graphconv(policy):
         grads.append([p.grad.clone() for p in stack.parameters()])
     for a, b in zip(*grads):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_graph_stack_at_some_nodes_equals_all_nodes_then_rows(policy):
+    """Computing the last layer only at some nodes (the critic's roots, the motorised bodies)
+    gives those rows of the full computation, values and gradients."""
+    obs = random_obs(np.random.default_rng(6), "control", [1, 3, 8, 5, 2])
+    g = build_graph(obs)
+    stack = policy.actors["control"].gnn
+    x = torch.randn(g.valid.numel(), stack.convs[0].in_channels, generator=torch.Generator().manual_seed(1))
+    for at in (g.root, torch.tensor([4, 0, 17, 9, 10]), torch.arange(g.valid.numel()), torch.tensor([], dtype=torch.long)):
+        full, part = stack(x, g.edge_index)[at], stack(x, g.edge_index, at=at)
+        assert part.shape == (at.numel(), stack.dim)
+        torch.testing.assert_close(part, full, rtol=1e-5, atol=1e-6)
+        grads = []
+        for out in (full, part):
+            stack.zero_grad()
+            out.square().sum().backward(retain_graph=True)
+            grads.append([p.grad.clone() for p in stack.parameters()])
+        for a, b in zip(*grads):
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_counted_only_evaluation_equals_the_full_forward(policy):
+    """evaluate() runs the control actor on the motorised nodes alone; its log-probabilities,
+    gradients and values equal those computed from every node's output."""
+    rng = np.random.default_rng(7)
+    obs = random_obs(rng, "control", [4, 8, 2, 6, 1])
+    actions = torch.as_tensor(random_actions(rng, "control", obs))
+    t = tensors(obs)
+    results = []
+    for counted_only in (True, False):
+        policy.zero_grad()
+        g, out, value = policy._forward("control", t, counted_only=counted_only)
+        mask = policy._stage_mask("control", t, g)
+        if counted_only:
+            assert (out[~mask] == 0).all()
+        lp, ent = policy._log_prob_entropy("control", mask, g, out, actions.reshape(-1)[g.valid])
+        (lp.sum() + value.sum()).backward()
+        results.append((lp.detach(), ent.detach(), value.detach(),
+                        [p.grad.clone() for p in policy.actor_parameters() + policy.critic_parameters()
+                         if p.grad is not None]))
+    (lp1, e1, v1, g1), (lp2, e2, v2, g2) = results
+    torch.testing.assert_close(lp1, lp2, rtol=0, atol=1e-5)
+    torch.testing.assert_close(e1, e2, rtol=0, atol=0)
+    torch.testing.assert_close(v1, v2, rtol=0, atol=0)
+    assert len(g1) == len(g2)
+    for a, b in zip(g1, g2):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+    policy.zero_grad()
+
+
+@pytest.mark.parametrize("shape", [(3, 5), (400, 64), (2048, 512)])
+def test_fast_tanh_equals_torch_tanh(shape):
+    x = (torch.randn(*shape, generator=torch.Generator().manual_seed(2)) * 3).requires_grad_()
+    y_ref = torch.tanh(x)
+    y = tanh(x)
+    torch.testing.assert_close(y, y_ref, rtol=0, atol=3e-7)
+    g = torch.randn(*shape, generator=torch.Generator().manual_seed(3))
+    (gx_ref,) = torch.autograd.grad(y_ref, x, g)
+    (gx,) = torch.autograd.grad(y, x, g)
+    torch.testing.assert_close(gx, gx_ref, rtol=0, atol=3e-6)
+    with torch.no_grad():
+        torch.testing.assert_close(tanh(x), y_ref, rtol=0, atol=3e-7)
+    assert torch.equal(tanh(torch.tensor([0.0, 50.0, -50.0])), torch.tensor([0.0, 1.0, -1.0]))

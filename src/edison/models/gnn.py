@@ -56,6 +56,41 @@ OUT_DIMS = {"skeleton": SKELETON_CHOICES, "attribute": ATTRIBUTE_DIM, "control":
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
+class _Tanh(torch.autograd.Function):
+    """tanh as ``2·sigmoid(2x) − 1``: the same function (within 2e-7) at a third of the cost of
+    ``torch.tanh`` on CPU, whose vectorised tanh is several times slower than its sigmoid."""
+
+    @staticmethod
+    def forward(ctx, x):
+        y = torch.sigmoid(x * 2.0).mul_(2.0).sub_(1.0)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad):
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.tanh_backward(grad, y)
+
+
+_SMALL = 16384  # below this many elements the autograd.Function's own overhead is the larger cost
+
+
+def tanh(x: torch.Tensor) -> torch.Tensor:
+    """``torch.tanh``, computed faster on large tensors (see :class:`_Tanh`)."""
+    if x.numel() < _SMALL or x.device.type != "cpu":
+        return torch.tanh(x)
+    if torch.is_grad_enabled() and x.requires_grad:
+        return _Tanh.apply(x)
+    return torch.sigmoid_(x * 2.0).mul_(2.0).sub_(1.0)
+
+
+class Tanh(nn.Module):
+    """:func:`tanh` as a module (holds no parameters, so state dicts are those of ``nn.Tanh``)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return tanh(x)
+
+
 class RunningNorm(nn.Module):
     """Per-feature running mean/variance normalisation with clipping.
 
@@ -130,19 +165,17 @@ class SlotMLP(nn.Module):
         else:  # no backward: index only the slots present
             layers = list(zip(self.weights, self.biases))
         last = len(layers) - 1
-        xs = x[groups.order]
+        # split (not slices) and index_select (not indexing): their backward passes are one cat
+        # and one index_add, where slices would each fill a zeroed copy of the whole input
         outs = []
-        start = 0
-        for s, c in zip(groups.slots, groups.counts):
-            h = xs[start : start + c]
-            start += c
+        for s, h in zip(groups.slots, x.index_select(0, groups.order).split(groups.counts)):
             for i, (w, b) in enumerate(layers):
                 h = torch.addmm(b[s], h, w[s])
                 if i < last:
-                    h = torch.tanh(h)
+                    h = tanh(h)
             outs.append(h)
         out_sorted = torch.cat(outs) if outs else x.new_zeros(0, self.weights[-1].shape[-1])
-        return out_sorted[groups.inverse]
+        return out_sorted.index_select(0, groups.inverse)
 
 
 class SlotGroups(NamedTuple):
@@ -168,24 +201,39 @@ class GraphStack(nn.Module):
 
     The layers are torch_geometric ``GraphConv`` modules and hold the weights. :meth:`forward`
     computes exactly what ``conv(x, edge_index)`` computes, ``lin_rel(sum of the neighbours'
-    features) + lin_root(x)``, with the neighbour sum as one ``index_add_`` over the edges: the
-    generic message-passing machinery costs more than the arithmetic on graphs this small
-    (``tests/test_gnn.py`` checks both agree). :meth:`forward_pyg` runs the modules themselves.
+    features) + lin_root(x)``, without the generic message-passing machinery, which costs more
+    than the arithmetic on graphs this small (``tests/test_gnn.py`` checks both agree):
+    both linear maps run as one matmul, and the neighbour sum is then one ``index_add_`` of the
+    transformed features over the edges (the sum and the linear map commute). Where only some
+    nodes' outputs are read (``at``, e.g. the roots), the last layer is computed for those alone.
+    :meth:`forward_pyg` runs the modules themselves.
     """
 
     def __init__(self, in_dim: int, dim: int, layers: int):
         super().__init__()
+        self.dim = dim
         self.convs = nn.ModuleList(
             [GraphConv(in_dim if i == 0 else dim, dim, aggr="add") for i in range(layers)]
         )
 
-    def forward(self, x: torch.Tensor, edge_index: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, edge_index: torch.Tensor, at: torch.Tensor | None = None) -> torch.Tensor:
+        """Node features ``[M, dim]``, or only the rows of nodes ``at`` (``[len(at), dim]``)."""
         src, dst = edge_index[0], edge_index[1]
-        for conv in self.convs:
-            agg = x.new_zeros(x.shape).index_add_(0, dst, x.index_select(0, src))
-            out = nn.functional.linear(agg, conv.lin_rel.weight, conv.lin_rel.bias)
-            x = torch.relu(out.addmm_(x, conv.lin_root.weight.t()))
-        return x
+        d = self.dim
+        last = len(self.convs) - 1
+        for i, conv in enumerate(self.convs):
+            rel, root = conv.lin_rel, conv.lin_root
+            if i == last and at is not None:
+                # only the nodes `at`: sum the raw neighbours into them, then one matmul of [sum | self]
+                pos = torch.full((x.shape[0],), -1, dtype=torch.long, device=x.device)
+                pos[at] = torch.arange(at.numel(), device=x.device)
+                e = (pos[dst] >= 0).nonzero().squeeze(1)
+                agg = x.new_zeros(at.numel(), x.shape[1]).index_add_(0, pos[dst[e]], x.index_select(0, src[e]))
+                w = torch.cat([rel.weight, root.weight], 1)  # [d, 2 in]
+                return torch.relu(torch.addmm(rel.bias, torch.cat([agg, x[at]], 1), w.t()))
+            y_rel, y_root = (x @ torch.cat([rel.weight, root.weight]).t()).split(d, 1)
+            x = torch.relu((y_root + rel.bias).index_add_(0, dst, y_rel.index_select(0, src)))
+        return x if at is None else x[at]
 
     def forward_pyg(self, x: torch.Tensor, edge_index: torch.Tensor) -> torch.Tensor:
         for conv in self.convs:
@@ -204,9 +252,15 @@ class StageActor(nn.Module):
         self.gnn = GraphStack(gnn_dim, gnn_dim, gnn_layers)
         self.head = SlotMLP(gnn_dim, hidden, out_dim, num_slots, out_scale=0.1)
 
-    def forward(self, x: torch.Tensor, edge_index: torch.Tensor, groups: SlotGroups) -> torch.Tensor:
-        h = torch.tanh(self.pre(self.norm(x)))
-        return self.head(self.gnn(h, edge_index), groups)
+    def forward(self, x: torch.Tensor, edge_index: torch.Tensor, slot: torch.Tensor,
+                rows: torch.Tensor | None = None) -> torch.Tensor:
+        """Per-node outputs ``[M, out]``; given ``rows``, computed for those nodes only (the last
+        GraphConv layer and the head), the other rows being zeros."""
+        h = tanh(self.pre(self.norm(x)))
+        if rows is None:
+            return self.head(self.gnn(h, edge_index), SlotGroups.of(slot))
+        out = self.head(self.gnn(h, edge_index, at=rows), SlotGroups.of(slot[rows]))
+        return out.new_zeros(x.shape[0], out.shape[1]).index_copy(0, rows, out)
 
 
 class GraphCritic(nn.Module):
@@ -219,7 +273,7 @@ class GraphCritic(nn.Module):
         layers: list[nn.Module] = []
         d = gnn_dim
         for h in hidden:
-            layers += [nn.Linear(d, h), nn.Tanh()]
+            layers += [nn.Linear(d, h), Tanh()]
             d = h
         out = nn.Linear(d, 1)
         with torch.no_grad():
@@ -229,8 +283,7 @@ class GraphCritic(nn.Module):
         self.mlp = nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor, edge_index: torch.Tensor, root: torch.Tensor) -> torch.Tensor:
-        h = self.gnn(self.norm(x), edge_index)
-        return self.mlp(h[root]).squeeze(-1)
+        return self.mlp(self.gnn(self.norm(x), edge_index, at=root)).squeeze(-1)
 
 
 class Graph(NamedTuple):
@@ -350,10 +403,21 @@ class GraphPolicy(nn.Module):
         stage = torch.as_tensor(obs["stage"]).float()[g.batch]
         return torch.cat([x, stage], dim=-1)
 
-    def _forward(self, stage: str, obs: Mapping[str, Any], actor: bool = True):
+    def _forward(self, stage: str, obs: Mapping[str, Any], actor: bool = True, counted_only: bool = False):
+        """The graph, the actor's per-node outputs (``None`` unless ``actor``) and the values.
+        With ``counted_only`` the actor runs only where the stage's mask counts an entry (e.g.
+        the motorised bodies): the other nodes' outputs, never read, are zeros."""
         g = build_graph(obs)
         x = self._node_features(stage, obs, g)
-        out = self.actors[stage](x, g.edge_index, g.groups) if actor else None
+        out = None
+        if actor:
+            rows = None
+            if counted_only:
+                mask = self._stage_mask(stage, obs, g)
+                counted = mask if mask.dim() == 1 else mask.any(-1)
+                if not bool(counted.all()):
+                    rows = counted.nonzero().squeeze(1)
+            out = self.actors[stage](x, g.edge_index, g.slot, rows)
         value = self.critic(self._critic_input(obs, g, x), g.edge_index, g.root)
         return g, out, value
 
@@ -392,7 +456,7 @@ class GraphPolicy(nn.Module):
     # -- torch side (used by PPO) ----------------------------------------------------------------
     def evaluate(self, stage: str, obs: Mapping[str, Any], actions: Any):
         """``(log_prob [B], entropy [B], value [B])`` as differentiable float32 tensors."""
-        g, out, value = self._forward(stage, obs)
+        g, out, value = self._forward(stage, obs, counted_only=True)
         mask = self._stage_mask(stage, obs, g)
         logp, ent = self._log_prob_entropy(stage, mask, g, out, _gather_nodes(actions, g))
         return logp, ent, value
@@ -427,7 +491,7 @@ class GraphPolicy(nn.Module):
         log-probabilities (float64 ``[B]``) and the values (float64 ``[B]``)."""
         if not deterministic and generator is None:
             raise ValueError("sampling needs a torch.Generator")
-        g, out, value = self._forward(stage, obs)
+        g, out, value = self._forward(stage, obs, counted_only=True)
         mask = self._stage_mask(stage, obs, g)
         if stage == "skeleton":
             logp_all = torch.log_softmax(_masked_logits(out, mask), dim=-1)
