@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from edison.core.ppo import PPOSettings, StageBatch, ppo_update
-from edison.models.gnn import GraphPolicy, RunningNorm, build_graph, tanh
+from edison.models.gnn import GraphPolicy, GraphStack, RunningNorm, build_graph, tanh
 
 NODE_DIMS = {"skeleton": 9, "attribute": 9, "control": 18}
 MAX_NODES = 8
@@ -471,7 +471,13 @@ def test_graph_stack_equals_torch_geometric_graphconv(policy):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
 
 
-def test_graph_stack_at_some_nodes_equals_all_nodes_then_rows(policy):
+@pytest.fixture
+def partial_always(monkeypatch):
+    """Select nodes however small the batch (by default only batches of >= 1024 nodes do)."""
+    monkeypatch.setattr(GraphStack, "partial_min_nodes", 0)
+
+
+def test_graph_stack_at_some_nodes_equals_all_nodes_then_rows(policy, partial_always):
     """Computing the last layer only at some nodes (the critic's roots, the motorised bodies)
     gives those rows of the full computation, values and gradients."""
     obs = random_obs(np.random.default_rng(6), "control", [1, 3, 8, 5, 2])
@@ -491,7 +497,7 @@ def test_graph_stack_at_some_nodes_equals_all_nodes_then_rows(policy):
             torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
 
 
-def test_counted_only_evaluation_equals_the_full_forward(policy):
+def test_counted_only_evaluation_equals_the_full_forward(policy, partial_always):
     """evaluate() runs the control actor on the motorised nodes alone; its log-probabilities,
     gradients and values equal those computed from every node's output."""
     rng = np.random.default_rng(7)

@@ -209,6 +209,10 @@ class GraphStack(nn.Module):
     :meth:`forward_pyg` runs the modules themselves.
     """
 
+    #: Below this many nodes, computing every node and reading rows ``at`` costs fewer operations
+    #: than selecting them (small batches are bound by per-operation overhead, not arithmetic).
+    partial_min_nodes = 1024
+
     def __init__(self, in_dim: int, dim: int, layers: int):
         super().__init__()
         self.dim = dim
@@ -220,10 +224,10 @@ class GraphStack(nn.Module):
         """Node features ``[M, dim]``, or only the rows of nodes ``at`` (``[len(at), dim]``)."""
         src, dst = edge_index[0], edge_index[1]
         d = self.dim
-        last = len(self.convs) - 1
+        partial = len(self.convs) - 1 if at is not None and x.shape[0] >= self.partial_min_nodes else -1
         for i, conv in enumerate(self.convs):
             rel, root = conv.lin_rel, conv.lin_root
-            if i == last and at is not None:
+            if i == partial:
                 # only the nodes `at`: sum the raw neighbours into them, then one matmul of [sum | self]
                 pos = torch.full((x.shape[0],), -1, dtype=torch.long, device=x.device)
                 pos[at] = torch.arange(at.numel(), device=x.device)
@@ -412,7 +416,7 @@ class GraphPolicy(nn.Module):
         out = None
         if actor:
             rows = None
-            if counted_only:
+            if counted_only and g.valid.numel() >= GraphStack.partial_min_nodes:
                 mask = self._stage_mask(stage, obs, g)
                 counted = mask if mask.dim() == 1 else mask.any(-1)
                 if not bool(counted.all()):
