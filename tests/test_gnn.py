@@ -460,13 +460,17 @@ def test_graph_stack_equals_torch_geometric_graphconv(policy):
     g = build_graph(obs)
     stack = policy.critic.gnn
     x = torch.randn(g.valid.numel(), stack.convs[0].in_channels, generator=torch.Generator().manual_seed(0))
-    fast, ref = stack(x, g.edge_index), stack.forward_pyg(x, g.edge_index)
-    torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-6)
+    assert_same_values_and_grads(stack, stack(x, g.edge_index), stack.forward_pyg(x, g.edge_index))
+
+
+def assert_same_values_and_grads(module, out, ref):
+    """``out`` equals ``ref`` and so do the gradients they give ``module``'s parameters."""
+    torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-6)
     grads = []
-    for out in (fast, ref):
-        stack.zero_grad()
-        out.square().sum().backward(retain_graph=True)
-        grads.append([p.grad.clone() for p in stack.parameters()])
+    for y in (out, ref):
+        module.zero_grad()
+        y.square().sum().backward(retain_graph=True)
+        grads.append([p.grad.clone() for p in module.parameters()])
     for a, b in zip(*grads):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
 
@@ -485,16 +489,9 @@ def test_graph_stack_at_some_nodes_equals_all_nodes_then_rows(policy, partial_al
     stack = policy.actors["control"].gnn
     x = torch.randn(g.valid.numel(), stack.convs[0].in_channels, generator=torch.Generator().manual_seed(1))
     for at in (g.root, torch.tensor([4, 0, 17, 9, 10]), torch.arange(g.valid.numel()), torch.tensor([], dtype=torch.long)):
-        full, part = stack(x, g.edge_index)[at], stack(x, g.edge_index, at=at)
+        part = stack(x, g.edge_index, at=at)
         assert part.shape == (at.numel(), stack.dim)
-        torch.testing.assert_close(part, full, rtol=1e-5, atol=1e-6)
-        grads = []
-        for out in (full, part):
-            stack.zero_grad()
-            out.square().sum().backward(retain_graph=True)
-            grads.append([p.grad.clone() for p in stack.parameters()])
-        for a, b in zip(*grads):
-            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+        assert_same_values_and_grads(stack, part, stack(x, g.edge_index)[at])
 
 
 def test_counted_only_evaluation_equals_the_full_forward(policy, partial_always):
