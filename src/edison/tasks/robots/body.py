@@ -431,8 +431,8 @@ def apply_attributes(robot: Robot, actions: Any) -> Robot:
     mask = attribute_mask(robot)
     new = np.where(mask, fold(robot._u + a), robot._u)
     bodies = tuple(
-        Body(parent=b.parent, depth=b.depth, attrs=tuple(float(v) for v in row))  # type: ignore[arg-type]
-        for b, row in zip(robot.bodies, new)
+        Body(parent=b.parent, depth=b.depth, attrs=tuple(row))  # type: ignore[arg-type]
+        for b, row in zip(robot.bodies, new.tolist())  # tolist: Python floats in one call
     )
     return Robot(spec_name=robot.spec_name, bodies=bodies)
 
