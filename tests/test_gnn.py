@@ -111,12 +111,12 @@ def test_batched_forward_equals_single_graphs(policy, stage):
         torch.testing.assert_close(ent1[0], ent[i], rtol=0, atol=1e-5)
         torch.testing.assert_close(v1[0], value[i], rtol=0, atol=1e-5)
     # act (numpy) agrees with evaluate on its own actions, and value() with the critic
-    a, lp_act, v_act = policy.act(stage, obs, False, torch.Generator().manual_seed(0))
+    a, lp_act = policy.act(stage, obs, False, torch.Generator().manual_seed(0))
     lp_ev, _, _ = policy.evaluate(stage, tensors(obs), torch.as_tensor(a))
     np.testing.assert_allclose(lp_act, lp_ev.detach().numpy(), atol=1e-5)
-    np.testing.assert_allclose(v_act, value.detach().numpy(), atol=1e-6)
-    np.testing.assert_allclose(policy.value(stage, obs), v_act, atol=1e-6)
-    assert lp_act.dtype == np.float64 and v_act.dtype == np.float64 and lp_act.shape == (len(SIZES),)
+    v = policy.value(stage, obs)
+    np.testing.assert_allclose(v, value.detach().numpy(), atol=1e-6)
+    assert lp_act.dtype == np.float64 and v.dtype == np.float64 and lp_act.shape == v.shape == (len(SIZES),)
 
 
 def test_graph_edges_and_receptive_field(policy):
@@ -178,7 +178,7 @@ def test_log_probs_and_entropy_match_torch_distributions(policy):
     rng = np.random.default_rng(4)
     for stage in NODE_DIMS:
         obs = random_obs(rng, stage, [3, 8, 1, 6])
-        a, lp, _ = policy.act(stage, obs, False, gen)
+        a, lp = policy.act(stage, obs, False, gen)
         heads = heads_of(policy, stage, obs)
         m = obs["node_mask"]
         if stage == "skeleton":
@@ -216,7 +216,7 @@ def test_masked_skeleton_actions_never_sampled_and_gaussian_scale():
     rng = np.random.default_rng(5)
     obs = random_obs(rng, "skeleton", rng.integers(1, MAX_NODES + 1, size=200))
     gen = torch.Generator().manual_seed(0)
-    a, _, _ = pol.act("skeleton", obs, False, gen)
+    a, _ = pol.act("skeleton", obs, False, gen)
     m = obs["node_mask"]
     assert np.all(a[~m] == 0)
     chosen = np.take_along_axis(obs["action_mask"], a[..., None], -1)[..., 0]
@@ -229,11 +229,11 @@ def test_masked_skeleton_actions_never_sampled_and_gaussian_scale():
     # Gaussian stages: samples spread with exp(log_std) around the mean
     obs_c = random_obs(rng, "control", [MAX_NODES] * 200)
     mean = heads_of(pol, "control", obs_c)["mean"].numpy()
-    a_c, _, _ = pol.act("control", obs_c, False, gen)
+    a_c, _ = pol.act("control", obs_c, False, gen)
     z = (a_c - mean)[obs_c["act_mask"]]
     assert abs(z.std() - 1.0) < 0.05 and abs(z.mean()) < 0.05
     obs_a = random_obs(rng, "attribute", [MAX_NODES] * 100)
-    a_a, _, _ = pol.act("attribute", obs_a, False, gen)
+    a_a, _ = pol.act("attribute", obs_a, False, gen)
     z = (a_a - heads_of(pol, "attribute", obs_a)["mean"].numpy())[obs_a["attr_mask"]]
     assert abs(z.std() - np.exp(-2.3)) < 0.01
 
@@ -261,7 +261,7 @@ def test_deterministic_is_the_mode_and_sampling_is_seeded(policy):
     for stage in NODE_DIMS:
         obs = random_obs(rng, stage, [4, 8, 2])
         heads = heads_of(policy, stage, obs)
-        a, lp, v = policy.act(stage, obs, True, None)
+        a, lp = policy.act(stage, obs, True, None)
         m = obs["node_mask"]
         if stage == "skeleton":
             want = heads["logits"].argmax(-1).numpy()
@@ -349,7 +349,7 @@ def test_policy_loss_moves_only_actors_and_value_loss_only_critic():
     gen = torch.Generator().manual_seed(3)
     for stage in NODE_DIMS:
         obs = random_obs(rng, stage, rng.integers(1, MAX_NODES + 1, size=16))
-        actions, old_lp, _ = pol.act(stage, obs, False, gen)
+        actions, old_lp = pol.act(stage, obs, False, gen)
         adv = torch.as_tensor(rng.normal(size=16), dtype=torch.float32)
         actor0, critic0 = _params(pol.actor_parameters()), _params(pol.critic_parameters())
         lp, ent, value = pol.evaluate(stage, tensors(obs), torch.as_tensor(actions))
@@ -387,7 +387,8 @@ def test_ppo_update_over_all_three_stages():
     stages, logps, values, stage_of, index = {}, [], [], [], []
     for s, stage in enumerate(NODE_DIMS):
         obs = random_obs(rng, stage, rng.integers(1, MAX_NODES + 1, size=24))
-        a, lp, v = pol.act(stage, obs, False, gen)
+        a, lp = pol.act(stage, obs, False, gen)
+        v = pol.value(stage, obs)
         stages[stage] = StageBatch(tensors(obs), torch.as_tensor(a))
         logps.append(lp), values.append(v)
         stage_of += [s] * 24

@@ -295,13 +295,13 @@ def test_make_policy_and_registry(task):
     obs = task.design_observe([task.null_design()] * 3, 0)
     import torch
 
-    acts, logp, val = pol.act("design", obs, False, torch.Generator().manual_seed(0))
+    acts, logp = pol.act("design", obs, False, torch.Generator().manual_seed(0))
     assert acts.shape == (3, 4)
     assert obs["mask"][np.arange(3)[:, None], np.arange(4)[None, :], acts].all()
     env = task.make_control_env(3)
     env.reset(np.arange(3), [task.null_design()] * 3, [0, 1, 2])
     cobs = env.observe(np.arange(3))
-    cacts, _, _ = pol.act("control", cobs, True, torch.Generator().manual_seed(0))
+    cacts, _ = pol.act("control", cobs, True, torch.Generator().manual_seed(0))
     assert cacts.shape == (3, 1)
     env.step(np.arange(3), cacts)
     assert isinstance(make_task("tetris"), BlockDesignTask)

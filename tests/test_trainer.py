@@ -183,6 +183,53 @@ def test_free_slots_start_trajectories_together(tmp_path):
     assert b.env_steps >= 2000 and b.ends[-1]
 
 
+class RecordingEnv:
+    """A control env that remembers the observation taken of each slot right after its episode
+    was truncated (the rollout's bootstrap observation), in the order they were taken."""
+
+    def __init__(self, env):
+        self.env, self.num_envs, self.cut, self.final_obs = env, env.num_envs, set(), []
+
+    def reset(self, slots, designs, seeds):
+        return self.env.reset(slots, designs, seeds)
+
+    def step(self, slots, actions):
+        res = self.env.step(slots, actions)
+        self.cut = set(np.asarray(slots)[res.truncated & ~res.terminated].tolist())
+        return res
+
+    def observe(self, slots):
+        obs = self.env.observe(slots)
+        if self.cut and set(np.asarray(slots).tolist()) == self.cut:
+            self.final_obs += [{k: v[j : j + 1] for k, v in obs.items()} for j in range(len(slots))]
+            self.cut = set()
+        return obs
+
+
+def test_values_are_the_critic_of_each_observation_and_truncations_bootstrap(tmp_path):
+    """The rollout computes values after collecting, in large batches: each transition's value is
+    still the critic's value of its own observation (checked one observation at a time), and a
+    truncated episode's last transition bootstraps from its final observation's value."""
+    from edison.core.rollout import collect
+
+    t = Trainer(cfg(seed=0, num_envs=8), tmp_path / "x", task=JumperTask(max_steps=3))  # most episodes truncate
+    env = RecordingEnv(t.task.make_control_env(8, "train"))
+    b = collect(t.task, env, t.policy, t.scheduler, 600, np.random.default_rng(0), torch.Generator().manual_seed(0))
+    picks = np.random.default_rng(1).choice(len(b.values), size=40, replace=False)
+    for i in picks:
+        stage = b.stages[b.stage_of[i]]
+        r = b.index_in_stage[i]
+        one = {k: v[r : r + 1] for k, v in b.stage_obs[stage].items()}
+        np.testing.assert_allclose(b.values[i], t.policy.value(stage, one)[0], rtol=1e-6, atol=1e-6)
+    inside = ~b.ends
+    np.testing.assert_array_equal(b.next_values[:-1][inside[:-1]], b.values[1:][inside[:-1]])
+    cut = np.flatnonzero(b.ends & ~b.terminated)
+    assert len(cut) == len(env.final_obs) > 0
+    want = [t.policy.value("control", o)[0] for o in env.final_obs]
+    np.testing.assert_allclose(b.next_values[cut], want, rtol=1e-6, atol=1e-6)
+    assert not np.allclose(b.next_values[cut], 0.0)
+
+
 def test_resume_takes_checkpoints_from_before_a_setting_existed_but_not_other_configs(tmp_path):
     import json
 

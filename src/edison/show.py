@@ -629,7 +629,7 @@ def show_run(
         ret, steps, shown, drawn, draw_s = 0.0, 0, 0.0, [], 0.0
         font = None
         while True:
-            actions, _, _ = policy.act("control", env.observe(slot), True, None)
+            actions, _ = policy.act("control", env.observe(slot), True, None)
             res = env.step(slot, actions)
             ret += float(res.reward[0])
             steps += 1

@@ -26,6 +26,18 @@ from edison.core.task import ControlEnv, DesignTask, Obs, Policy, task_stages
 FAILURE_KEYS = ("design_failed", "unstable")
 
 
+#: Observations per critic call when the values of a whole batch are computed.
+VALUE_CHUNK = 4096
+
+
+def batched_values(policy: Policy, stage: str, obs: Obs) -> np.ndarray:
+    """``policy.value`` of a stage's observations (batch-first arrays), ``VALUE_CHUNK`` at a time."""
+    n = len(next(iter(obs.values()))) if obs else 0
+    parts = [policy.value(stage, {k: v[i : i + VALUE_CHUNK] for k, v in obs.items()})
+             for i in range(0, n, VALUE_CHUNK)]
+    return np.concatenate(parts).astype(np.float64) if parts else np.zeros(0)
+
+
 def cat_obs(chunks: list[Obs]) -> Obs:
     """Concatenate batched observation dicts along the batch dimension."""
     if not chunks:
@@ -110,20 +122,20 @@ def collect(
     g_stage: list[int] = []
     g_row: list[int] = []
     g_reward: list[float] = []
-    g_value: list[float] = []
     g_logp: list[float] = []
     g_term: list[bool] = []
     g_end: list[bool] = []
-    boot: dict[int, float] = {}
+    # Final observations of time-limited episodes (their values bootstrap the returns).
+    boot_ids: list[np.ndarray] = []
+    boot_obs: list[Obs] = []
 
-    def add(stage: int, obs: Obs, actions, logp, values, rewards=None, term=None, end=None) -> np.ndarray:
+    def add(stage: int, obs: Obs, actions, logp, rewards=None, term=None, end=None) -> np.ndarray:
         rows = stores[stages[stage]].add(obs, actions)
         start = len(g_stage)
         n = len(rows)
         g_stage.extend([stage] * n)
         g_row.extend(rows.tolist())
         g_logp.extend(np.asarray(logp, dtype=np.float64).tolist())
-        g_value.extend(np.asarray(values, dtype=np.float64).tolist())
         g_reward.extend([0.0] * n if rewards is None else np.asarray(rewards, dtype=np.float64).tolist())
         g_term.extend([False] * n if term is None else np.asarray(term, dtype=bool).tolist())
         g_end.extend([False] * n if end is None else np.asarray(end, dtype=bool).tolist())
@@ -145,8 +157,8 @@ def collect(
             designs.append(d0)
         for t in range(task.design_steps):
             obs = task.design_observe(designs, t)
-            actions, logp, values = policy.act(stages[design_stage[t]], obs, False, torch_gen)
-            ids = add(design_stage[t], obs, actions, logp, values)
+            actions, logp = policy.act(stages[design_stage[t]], obs, False, torch_gen)
+            ids = add(design_stage[t], obs, actions, logp)
             for j, s in enumerate(slots):
                 running[s].ids.append(int(ids[j]))
             designs = task.design_apply(designs, t, actions)
@@ -162,23 +174,21 @@ def collect(
     while active.any():
         slots = np.flatnonzero(active)
         obs = env.observe(slots)
-        actions, logp, values = policy.act("control", obs, False, torch_gen)
+        actions, logp = policy.act("control", obs, False, torch_gen)
         res = env.step(slots, actions)
         for k in FAILURE_KEYS:
             if k in res.info:
                 failures[k] += int(np.count_nonzero(res.info[k]))
         done = res.terminated | res.truncated
-        ids = add(control, obs, actions, logp, values, res.reward, res.terminated, done)
+        ids = add(control, obs, actions, logp, res.reward, res.terminated, done)
         steps += len(slots)
         for j, s in enumerate(slots):
             running[s].ids.append(int(ids[j]))
             running[s].ret += float(res.reward[j])
         cut = res.truncated & ~res.terminated
-        if cut.any():
-            # Time limit: bootstrap from the value of the final observation.
-            final_v = policy.value("control", env.observe(slots[cut]))
-            for i, v in zip(ids[cut], final_v):
-                boot[int(i)] = float(v)
+        if cut.any():  # time limit: bootstrap from the value of the final observation
+            boot_ids.append(ids[cut])
+            boot_obs.append(env.observe(slots[cut]))
         ended = slots[done]
         for s in ended:
             r = running[s]
@@ -196,25 +206,37 @@ def collect(
             start(new)
             active[new] = True
 
+    # The critic is not needed to act: it runs once here over every observation of the batch, in
+    # large batched calls, instead of once per step.
+    stage_obs = {s: cat_obs(stores[s].obs) for s in stages}
+    all_stage = np.asarray(g_stage, dtype=np.int64)
+    all_row = np.asarray(g_row, dtype=np.int64)
+    all_values = np.zeros(len(all_stage))
+    for k, s in enumerate(stages):
+        sel = all_stage == k
+        all_values[sel] = batched_values(policy, s, stage_obs[s])[all_row[sel]]
+    all_boot = np.zeros(len(all_stage))
+    if boot_ids:
+        all_boot[np.concatenate(boot_ids)] = batched_values(policy, "control", cat_obs(boot_obs))
+
     order = np.fromiter((i for r, _ in finished for i in r.ids), dtype=np.int64)
-    stage_arr = np.asarray(g_stage, dtype=np.int64)[order]
-    values = np.asarray(g_value)[order]
+    stage_arr = all_stage[order]
+    values = all_values[order]
     ends = np.asarray(g_end, dtype=bool)[order]
     terminated = np.asarray(g_term, dtype=bool)[order]
     next_values = np.zeros_like(values)
     next_values[:-1] = values[1:]  # inside a trajectory the next transition is the next state
-    boot_v = np.array([boot.get(int(i), 0.0) for i in order])
-    next_values = np.where(ends, boot_v, next_values)
+    next_values = np.where(ends, all_boot[order], next_values)
     trajectories = [
         TrajectoryInfo(r.arm, r.start_key, r.design, task.design_key(r.design), r.ret, n, r.outcome)
         for r, n in finished
     ]
     return RolloutBatch(
         stages=stages,
-        stage_obs={s: cat_obs(stores[s].obs) for s in stages},
+        stage_obs=stage_obs,
         stage_actions={s: np.concatenate(stores[s].actions) if stores[s].actions else np.zeros(0) for s in stages},
         stage_of=stage_arr,
-        index_in_stage=np.asarray(g_row, dtype=np.int64)[order],
+        index_in_stage=all_row[order],
         rewards=np.asarray(g_reward)[order],
         values=values,
         next_values=next_values,
@@ -259,7 +281,7 @@ def run_episodes(
         active = np.ones(hi - lo, dtype=bool)
         while active.any():
             s = np.flatnonzero(active)
-            actions, _, _ = policy.act("control", env.observe(s), True, torch_gen)
+            actions, _ = policy.act("control", env.observe(s), True, torch_gen)
             res = env.step(s, actions)
             returns[lo + s] += res.reward
             active[s[res.terminated | res.truncated]] = False
@@ -270,6 +292,6 @@ def design_deterministic(task: DesignTask, policy: Policy, starts: list[Any]) ->
     """Run the design stage with mode actions from each starting design."""
     designs = list(starts)
     for t in range(task.design_steps):
-        actions, _, _ = policy.act(task.design_stage(t), task.design_observe(designs, t), True, None)
+        actions, _ = policy.act(task.design_stage(t), task.design_observe(designs, t), True, None)
         designs = task.design_apply(designs, t, actions)
     return designs

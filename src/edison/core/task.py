@@ -78,13 +78,12 @@ class Policy(Protocol):
     (``"design"`` by default). Implementations are ``torch.nn.Module``\\ s.
     """
 
-    def act(
-        self, stage: str, obs: Obs, deterministic: bool, generator: Any
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Sample (or take the mode of) actions: returns ``(actions, log_prob, value)``."""
+    def act(self, stage: str, obs: Obs, deterministic: bool, generator: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Sample (or take the mode of) actions: returns ``(actions, log_prob)``."""
 
     def value(self, stage: str, obs: Obs) -> np.ndarray:
-        """Critic values of a batch of observations."""
+        """Critic values of a batch of observations (the rollout asks for them once per batch,
+        over all the batch's observations of a stage, in chunks)."""
 
     def evaluate(self, stage: str, obs: Mapping[str, Any], actions: Any) -> tuple[Any, Any, Any]:
         """Torch tensors ``(log_prob, entropy, value)`` for given observations and actions."""

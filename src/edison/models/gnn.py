@@ -407,8 +407,10 @@ class GraphPolicy(nn.Module):
         stage = torch.as_tensor(obs["stage"]).float()[g.batch]
         return torch.cat([x, stage], dim=-1)
 
-    def _forward(self, stage: str, obs: Mapping[str, Any], actor: bool = True, counted_only: bool = False):
-        """The graph, the actor's per-node outputs (``None`` unless ``actor``) and the values.
+    def _forward(self, stage: str, obs: Mapping[str, Any], actor: bool = True, counted_only: bool = False,
+                 critic: bool = True):
+        """The graph, the actor's per-node outputs (``None`` unless ``actor``) and the values
+        (``None`` unless ``critic``).
         With ``counted_only`` the actor runs only where the stage's mask counts an entry (e.g.
         the motorised bodies): the other nodes' outputs, never read, are zeros."""
         g = build_graph(obs)
@@ -422,7 +424,7 @@ class GraphPolicy(nn.Module):
                 if not bool(counted.all()):
                     rows = counted.nonzero().squeeze(1)
             out = self.actors[stage](x, g.edge_index, g.slot, rows)
-        value = self.critic(self._critic_input(obs, g, x), g.edge_index, g.root)
+        value = self.critic(self._critic_input(obs, g, x), g.edge_index, g.root) if critic else None
         return g, out, value
 
     # -- distributions -------------------------------------------------------------------------
@@ -491,11 +493,11 @@ class GraphPolicy(nn.Module):
     @torch.no_grad()
     def act(self, stage: str, obs: Mapping[str, np.ndarray], deterministic: bool,
             generator: torch.Generator | None):
-        """Actions (mode if ``deterministic``, else sampled with ``generator`` only), their
-        log-probabilities (float64 ``[B]``) and the values (float64 ``[B]``)."""
+        """Actions (mode if ``deterministic``, else sampled with ``generator`` only) and their
+        log-probabilities (float64 ``[B]``); the critic does not run (see :meth:`value`)."""
         if not deterministic and generator is None:
             raise ValueError("sampling needs a torch.Generator")
-        g, out, value = self._forward(stage, obs, counted_only=True)
+        g, out, _ = self._forward(stage, obs, counted_only=True, critic=False)
         mask = self._stage_mask(stage, obs, g)
         if stage == "skeleton":
             logp_all = torch.log_softmax(_masked_logits(out, mask), dim=-1)
@@ -516,7 +518,7 @@ class GraphPolicy(nn.Module):
                 a = mean + std * torch.randn(mean.shape, generator=generator)
             a = torch.where(mask, a, torch.zeros_like(a))
         logp, _ = self._log_prob_entropy(stage, mask, g, out, a, entropy=False)
-        return _scatter_back(a, g).numpy(), logp.numpy().astype(np.float64), value.numpy().astype(np.float64)
+        return _scatter_back(a, g).numpy(), logp.numpy().astype(np.float64)
 
     @torch.no_grad()
     def value(self, stage: str, obs: Mapping[str, np.ndarray]) -> np.ndarray:

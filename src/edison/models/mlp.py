@@ -116,8 +116,7 @@ class MLPPolicy(nn.Module):
             u = torch.rand(logp_all.shape, generator=generator).clamp_(1e-12, 1.0 - 1e-7)
             actions = (logp_all - torch.log(-torch.log(u))).argmax(-1)
         logp = logp_all.gather(-1, actions.unsqueeze(-1)).squeeze(-1).sum(-1)
-        value = self.critics[stage](x).squeeze(-1)
-        return actions.numpy(), logp.numpy().astype(np.float64), value.numpy().astype(np.float64)
+        return actions.numpy(), logp.numpy().astype(np.float64)
 
     @torch.no_grad()
     def value(self, stage: str, obs: Mapping[str, np.ndarray]) -> np.ndarray:
