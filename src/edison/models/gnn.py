@@ -49,7 +49,6 @@ from torch import nn
 from torch_geometric.nn import GraphConv
 
 STAGES = ("skeleton", "attribute", "control")
-STAGE_INDEX = {s: i for i, s in enumerate(STAGES)}
 SKELETON_CHOICES = 3
 ATTRIBUTE_DIM = 5
 OUT_DIMS = {"skeleton": SKELETON_CHOICES, "attribute": ATTRIBUTE_DIM, "control": 1}

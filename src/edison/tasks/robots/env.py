@@ -85,6 +85,7 @@ import mujoco
 import numpy as np
 
 from edison.core.task import ControlEnv, StepResult
+from edison.models.gnn import STAGES  # the stage one-hot's order is the graph policy's contract
 from edison.tasks.robots import mjcf
 from edison.tasks.robots.body import (
     Robot,
@@ -116,7 +117,6 @@ __all__ = [
     "sim_width",
 ]
 
-STAGES = ("skeleton", "attribute", "control")
 DEPTH_FEATURES = 4
 DESIGN_FEATURES = 9  # depth one-hot (4) + the 5 stored design values
 N_ATTRS = 5
