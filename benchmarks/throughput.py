@@ -1,7 +1,8 @@
 """Throughput of training on any task: env stepping alone, sampling, and end-to-end training.
 
 In one run on the same task and settings it measures
-- raw env-steps/s: the vectorised control env stepped with random valid actions, no policy;
+- raw env-steps/s: the vectorised control env stepped with random valid actions, no policy (with
+  ``workers`` W > 1, W processes at once, their rates summed; one process is printed too);
 - sampling env-steps/s: `collect` (design + control, batched policy calls, buffer and bandits);
 - end-to-end training env-steps/s: sampling + PPO update, iteration by iteration (no evaluation),
 and prints the ratios and the share of training time spent sampling vs updating (medians over
@@ -59,6 +60,31 @@ def raw_env_steps_per_s(task, num_envs: int, steps: int, designs: list, seed: in
     return done_steps / (time.perf_counter() - t0)
 
 
+def _raw_in_process(args) -> float:
+    """One process of the parallel raw measurement (designs travel as JSON)."""
+    task_name, task_args, num_envs, steps, designs_json, seed = args
+    import torch
+
+    torch.set_num_threads(1)
+    import edison.tasks  # noqa: F401  (registers the tasks in the fresh process)
+
+    task = make_task(task_name, **task_args)
+    designs = [task.design_from_json(d) for d in designs_json]
+    return raw_env_steps_per_s(task, num_envs, steps, designs, seed)
+
+
+def raw_parallel(task_name: str, task_args: dict, task, processes: int, num_envs: int, steps: int,
+                 designs: list) -> float:
+    """The raw limit of ``processes`` cores: that many processes step their own envs at once
+    (what ``workers`` rollout processes could reach without a policy); the sum of their rates."""
+    import multiprocessing as mp
+
+    designs_json = [task.design_to_json(d) for d in designs]
+    jobs = [(task_name, task_args, num_envs, steps, designs_json, seed) for seed in range(processes)]
+    with mp.get_context("spawn").Pool(processes) as pool:
+        return float(sum(pool.map(_raw_in_process, jobs)))
+
+
 def timed_iterations(tr: Trainer, iterations: int):
     """``iterations`` of sample + PPO update (no evaluation): per iteration the sampling and the
     training env-steps/s and the share of the time spent sampling; and the last batch."""
@@ -109,6 +135,9 @@ def main() -> None:
     warm = tr.sample()  # starts the workers; its designs are the raw measurement's
     designs = [t.design for t in warm.trajectories]
     raw = raw_env_steps_per_s(task, cfg.num_envs, args.raw_steps, designs)
+    # With several workers, sampling is compared with as many raw processes stepping at once.
+    raw_w = raw if cfg.workers == 1 else raw_parallel(cfg.task, cfg.task_args, task, cfg.workers, cfg.num_envs,
+                                                      args.raw_steps, designs)
     sample_rates, train_rates, shares, b = timed_iterations(tr, args.iterations)
     tr.close()
     out = {
@@ -119,13 +148,14 @@ def main() -> None:
         "num_envs": cfg.num_envs,
         "batch_size": cfg.batch_size,
         "torch_threads": cfg.torch_threads,
-        "raw_env_steps_per_s": raw,
+        "raw_env_steps_per_s": raw_w,
+        "raw_env_steps_per_s_one_process": raw,
         "sampling_env_steps_per_s": float(np.median(sample_rates)),
         "train_env_steps_per_s": float(np.median(train_rates)),
         "sampling_share_of_training": float(np.median(shares)),
     }
-    out["sampling_over_raw"] = out["sampling_env_steps_per_s"] / raw
-    out["train_over_raw"] = out["train_env_steps_per_s"] / raw
+    out["sampling_over_raw"] = out["sampling_env_steps_per_s"] / raw_w
+    out["train_over_raw"] = out["train_env_steps_per_s"] / raw_w
     # How much arithmetic the PPO update is: floating-point operations (matmuls, as counted by
     # torch's FlopCounterMode) per env step of the batch, and the rate the update achieved.
     from torch.utils.flop_counter import FlopCounterMode
