@@ -65,9 +65,7 @@ def _raw_in_process(args) -> float:
     task_name, task_args, num_envs, steps, designs_json, seed = args
     import torch
 
-    torch.set_num_threads(1)
-    import edison.tasks  # noqa: F401  (registers the tasks in the fresh process)
-
+    torch.set_num_threads(1)  # like a rollout worker
     task = make_task(task_name, **task_args)
     designs = [task.design_from_json(d) for d in designs_json]
     return raw_env_steps_per_s(task, num_envs, steps, designs, seed)

@@ -505,8 +505,7 @@ def test_counted_only_evaluation_equals_the_full_forward(policy, partial_always)
     results = []
     for counted_only in (True, False):
         policy.zero_grad()
-        g, out, value = policy._forward("control", t, counted_only=counted_only)
-        mask = policy._stage_mask("control", t, g)
+        g, out, mask, value = policy._forward("control", t, counted_only=counted_only)
         if counted_only:
             assert (out[~mask] == 0).all()
         lp, ent = policy._log_prob_entropy("control", mask, g, out, actions.reshape(-1)[g.valid])

@@ -300,9 +300,6 @@ class Graph(NamedTuple):
     root: torch.Tensor  # int64 [B]: node index of each graph's root
     slot: torch.Tensor  # int64 [M]
 
-    @property
-    def groups(self) -> SlotGroups:
-        return SlotGroups.of(self.slot)
 
 
 def build_graph(obs: Mapping[str, Any]) -> Graph:
@@ -408,23 +405,23 @@ class GraphPolicy(nn.Module):
 
     def _forward(self, stage: str, obs: Mapping[str, Any], actor: bool = True, counted_only: bool = False,
                  critic: bool = True):
-        """The graph, the actor's per-node outputs (``None`` unless ``actor``) and the values
-        (``None`` unless ``critic``).
-        With ``counted_only`` the actor runs only where the stage's mask counts an entry (e.g.
-        the motorised bodies): the other nodes' outputs, never read, are zeros."""
+        """The graph, the actor's per-node outputs and the stage's mask of counted entries
+        (both ``None`` unless ``actor``), and the values (``None`` unless ``critic``).
+        With ``counted_only`` the actor runs only where the mask counts an entry (e.g. the
+        motorised bodies): the other nodes' outputs, never read, are zeros."""
         g = build_graph(obs)
         x = self._node_features(stage, obs, g)
-        out = None
+        out = mask = None
         if actor:
+            mask = self._stage_mask(stage, obs, g)
             rows = None
             if counted_only and g.valid.numel() >= GraphStack.partial_min_nodes:
-                mask = self._stage_mask(stage, obs, g)
                 counted = mask if mask.dim() == 1 else mask.any(-1)
                 if not bool(counted.all()):
                     rows = counted.nonzero().squeeze(1)
             out = self.actors[stage](x, g.edge_index, g.slot, rows)
         value = self.critic(self._critic_input(obs, g, x), g.edge_index, g.root) if critic else None
-        return g, out, value
+        return g, out, mask, value
 
     # -- distributions -------------------------------------------------------------------------
     def _stage_mask(self, stage: str, obs: Mapping[str, Any], g: Graph) -> torch.Tensor:
@@ -461,8 +458,7 @@ class GraphPolicy(nn.Module):
     # -- torch side (used by PPO) ----------------------------------------------------------------
     def evaluate(self, stage: str, obs: Mapping[str, Any], actions: Any):
         """``(log_prob [B], entropy [B], value [B])`` as differentiable float32 tensors."""
-        g, out, value = self._forward(stage, obs, counted_only=True)
-        mask = self._stage_mask(stage, obs, g)
+        g, out, mask, value = self._forward(stage, obs, counted_only=True)
         logp, ent = self._log_prob_entropy(stage, mask, g, out, _gather_nodes(actions, g))
         return logp, ent, value
 
@@ -470,10 +466,9 @@ class GraphPolicy(nn.Module):
         """The raw per-node outputs, scattered to ``[B, N, ...]`` (zeros on padding): ``logits``
         (skeleton, masked) or ``mean`` (attribute ``[B, N, 5]``, control ``[B, N]``), the stage's
         ``log_std`` where it has one, and the critic's ``value`` ``[B]``."""
-        g, out, value = self._forward(stage, obs)
+        g, out, mask, value = self._forward(stage, obs)
         res = {"value": value}
         if stage == "skeleton":
-            mask = _gather_nodes(obs["action_mask"], g).bool()
             res["logits"] = _scatter_back(_masked_logits(out, mask), g)
         else:
             res["mean"] = _scatter_back(out if stage == "attribute" else out.squeeze(-1), g)
@@ -496,8 +491,7 @@ class GraphPolicy(nn.Module):
         log-probabilities (float64 ``[B]``); the critic does not run (see :meth:`value`)."""
         if not deterministic and generator is None:
             raise ValueError("sampling needs a torch.Generator")
-        g, out, _ = self._forward(stage, obs, counted_only=True, critic=False)
-        mask = self._stage_mask(stage, obs, g)
+        g, out, mask, _ = self._forward(stage, obs, counted_only=True, critic=False)
         if stage == "skeleton":
             logp_all = torch.log_softmax(_masked_logits(out, mask), dim=-1)
             if deterministic:
@@ -521,7 +515,7 @@ class GraphPolicy(nn.Module):
 
     @torch.no_grad()
     def value(self, stage: str, obs: Mapping[str, np.ndarray]) -> np.ndarray:
-        _, _, value = self._forward(stage, obs, actor=False)
+        *_, value = self._forward(stage, obs, actor=False)
         return value.numpy().astype(np.float64)
 
 
