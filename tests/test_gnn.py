@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from edison.core.ppo import PPOSettings, StageBatch, ppo_update
-from edison.models.gnn import GraphPolicy, GraphStack, RunningNorm, build_graph, tanh
+from edison.models.gnn import GraphPolicy, GraphStack, RunningNorm, _gather_nodes, build_graph, tanh
 
 NODE_DIMS = {"skeleton": 9, "attribute": 9, "control": 18}
 MAX_NODES = 8
@@ -508,7 +508,7 @@ def test_counted_only_evaluation_equals_the_full_forward(policy, partial_always)
         g, out, mask, value = policy._forward("control", t, counted_only=counted_only)
         if counted_only:
             assert (out[~mask] == 0).all()
-        lp, ent = policy._log_prob_entropy("control", mask, g, out, actions.reshape(-1)[g.valid])
+        lp, ent = policy._log_prob_entropy("control", mask, g, out, _gather_nodes(actions, g))
         (lp.sum() + value.sum()).backward()
         results.append((lp.detach(), ent.detach(), value.detach(),
                         [p.grad.clone() for p in policy.actor_parameters() + policy.critic_parameters()

@@ -55,13 +55,18 @@ OUT_DIMS = {"skeleton": SKELETON_CHOICES, "attribute": ATTRIBUTE_DIM, "control":
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
+def _tanh_by_sigmoid(x: torch.Tensor) -> torch.Tensor:
+    """tanh as ``2·sigmoid(2x) − 1`` (no autograd: in place on a new tensor)."""
+    return torch.sigmoid_(x * 2.0).mul_(2.0).sub_(1.0)
+
+
 class _Tanh(torch.autograd.Function):
     """tanh as ``2·sigmoid(2x) − 1``: the same function (within 2e-7) at a third of the cost of
     ``torch.tanh`` on CPU, whose vectorised tanh is several times slower than its sigmoid."""
 
     @staticmethod
     def forward(ctx, x):
-        y = torch.sigmoid(x * 2.0).mul_(2.0).sub_(1.0)
+        y = _tanh_by_sigmoid(x)
         ctx.save_for_backward(y)
         return y
 
@@ -80,7 +85,7 @@ def tanh(x: torch.Tensor) -> torch.Tensor:
         return torch.tanh(x)
     if torch.is_grad_enabled() and x.requires_grad:
         return _Tanh.apply(x)
-    return torch.sigmoid_(x * 2.0).mul_(2.0).sub_(1.0)
+    return _tanh_by_sigmoid(x)
 
 
 class Tanh(nn.Module):
