@@ -1,0 +1,142 @@
+"""The EDiSon paper's experiments, one command each.
+
+    python benchmarks/paper.py main        # Fig. 3/14: 4 robot tasks, edison / fixed:0.5 / transform2act
+    python benchmarks/paper.py blocks      # Fig. 15: tetris and pattern, 4 methods, 5 seeds
+    python benchmarks/paper.py psweep      # Fig. 6/16: fixed p = 0, 0.1, ..., 1 and the bandit
+    python benchmarks/paper.py ablations   # Fig. 7/18: without bandit / exploitation / exploration / re-evaluation
+    python benchmarks/paper.py ptime       # Fig. 17: p over time, from the main comparison's runs
+
+Each writes ``report.md`` and plots into ``benchmarks/results/paper/<experiment>/`` (the exact
+command at its top) and resumes an interrupted grid: finished runs (their small artifacts in
+that folder) are not redone, interrupted ones resume from their checkpoints in ``--scratch``.
+``--commit`` commits each finished run's artifacts as soon as it finishes. ``--dry-run`` lists
+the grid; ``--report-only`` rebuilds the report from what has finished.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+from edison.experiments import Arm, Experiment, grid, run_experiment, write_experiment_report
+
+ROOT = Path(__file__).resolve().parent
+RESULTS = ROOT / "results" / "paper"
+ROBOTS = ("swimmer", "locomotion2d", "locomotion3d", "gapcrosser")
+BLOCKS = ("tetris", "pattern")
+BLOCK_STEPS = {"tetris": 300_000, "pattern": 150_000}
+ROBOT_STEPS = 2_000_000
+ABLATION_ROBOT = "locomotion2d"
+
+EDISON = Arm("edison", "edison")
+T2A = Arm("transform2act", "transform2act")
+FIXED_HALF = Arm("fixed:0.5", "fixed:0.5")
+EXPLOIT = Arm("exploit", "exploit")
+
+
+def _steps(tasks, robot_steps: int, block_steps: dict[str, int], override: int | None) -> dict[str, int]:
+    if override is not None:
+        return {t: override for t in tasks}
+    return {t: block_steps[t] if t in block_steps else robot_steps for t in tasks}
+
+
+def experiments(seeds: int | None = None, steps: int | None = None, tasks: list[str] | None = None) -> dict[str, Experiment]:
+    """The five experiments; ``seeds``/``steps``/``tasks`` override the defaults (a smaller grid)."""
+
+    def pick(default):
+        chosen = [t for t in default if tasks is None or t in tasks]
+        return chosen or list(default)
+
+    main_tasks = pick(ROBOTS)
+    main = Experiment(
+        name="main", reference="transform2act", p_time="edison",
+        title="Main comparison (paper Fig. 3 / 14)",
+        description="Robot co-design on the four MuJoCo tasks: EDiSon's bandits against a fixed p = 0.5 and "
+                    "Transform2Act (always designing from scratch).",
+        cells=grid(main_tasks, [EDISON, FIXED_HALF, T2A], seeds or 3, _steps(main_tasks, ROBOT_STEPS, {}, steps)))
+    block_tasks = pick(BLOCKS)
+    blocks = Experiment(
+        name="blocks", reference="transform2act",
+        title="Block tasks (paper Fig. 15)",
+        description="Tetris and Pattern Matching: EDiSon, fixed p = 0.5, Transform2Act and exploitation only.",
+        cells=grid(block_tasks, [EDISON, FIXED_HALF, T2A, EXPLOIT], seeds or 5,
+                   _steps(block_tasks, ROBOT_STEPS, BLOCK_STEPS, steps)))
+    sweep_tasks = pick(BLOCKS + (ABLATION_ROBOT,))
+    fixed = [Arm(f"fixed:{p / 10:.1f}", f"fixed:{p / 10:.1f}") for p in range(11)]
+    psweep = Experiment(
+        name="psweep", reference="edison", p_sweep=True,
+        title="Fixed-p sweep (paper Fig. 6 / 16)",
+        description="A fixed probability p of designing from scratch, p = 0, 0.1, ..., 1, against the bandit.",
+        cells=grid(sweep_tasks, fixed + [EDISON], seeds or 3, _steps(sweep_tasks, ROBOT_STEPS, BLOCK_STEPS, steps)))
+    abl_tasks = pick(BLOCKS + (ABLATION_ROBOT,))
+    ablations = Experiment(
+        name="ablations", reference="edison",
+        title="Ablations (paper Fig. 7 / 18)",
+        description="EDiSon without the bandit (fixed p = 0.5), without exploitation (p = 1: always from scratch), "
+                    "without exploration (p = 0: always from the buffer) and without re-evaluating the buffer.",
+        cells=grid(abl_tasks, [EDISON, Arm("no-bandit", "fixed:0.5"), Arm("no-exploitation", "fixed:1.0"),
+                               Arm("no-exploration", "fixed:0.0"),
+                               Arm("no-reevaluation", "edison", ("reeval_every=0",))],
+                   seeds or 3, _steps(abl_tasks, ROBOT_STEPS, BLOCK_STEPS, steps)))
+    ptime = Experiment(
+        name="ptime", p_time="edison", reference=None,
+        title="p over time (paper Fig. 17)",
+        description="How often EDiSon designs from scratch as training goes on, per task, from the main "
+                    "comparison's runs (`python benchmarks/paper.py main` trains them).",
+        cells=tuple(c for c in main.cells if c.label == "edison"))
+    return {e.name: e for e in (main, blocks, psweep, ablations, ptime)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("experiment", choices=["main", "blocks", "psweep", "ablations", "ptime"])
+    ap.add_argument("--seeds", type=int, default=None, help="seeds per method (default: the experiment's)")
+    ap.add_argument("--steps", type=int, default=None, help="env steps per run, every task (default: per task)")
+    ap.add_argument("--tasks", default=None, help="comma-separated subset of the experiment's tasks")
+    ap.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2: both cores of a small machine)")
+    ap.add_argument("--results", type=Path, default=None,
+                    help="artifacts and report folder (default benchmarks/results/paper/<experiment>)")
+    ap.add_argument("--scratch", type=Path, default=None,
+                    help="full run folders with checkpoints (default runs/paper/<experiment>)")
+    ap.add_argument("--commit", action="store_true", help="git-commit each finished run's artifacts")
+    ap.add_argument("--dry-run", action="store_true", help="list the grid and what is finished, train nothing")
+    ap.add_argument("--report-only", action="store_true", help="rebuild the report from finished runs")
+    args = ap.parse_args(argv)
+    if args.seeds is not None and args.seeds < 1:
+        ap.error(f"--seeds must be >= 1 (got {args.seeds})")
+    if args.steps is not None and args.steps < 1:
+        ap.error(f"--steps must be >= 1 (got {args.steps})")
+    tasks = [t.strip() for t in args.tasks.split(",")] if args.tasks else None
+    exp = experiments(args.seeds, args.steps, tasks)[args.experiment]
+    if tasks is not None and set(tasks) - set(exp.tasks):
+        ap.error(f"--tasks {args.tasks}: {args.experiment} runs on {', '.join(exp.tasks)}")
+    command = "python benchmarks/paper.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    out = args.results or RESULTS / exp.name
+    source = out
+    if exp.name == "ptime":
+        # A view of the main comparison: its runs are trained (and found) there.
+        source = (args.results.parent / "main") if args.results else RESULTS / "main"
+    scratch = args.scratch or Path("runs") / "paper" / ("main" if exp.name == "ptime" else exp.name)
+    if args.dry_run:
+        from edison.experiments import is_finished
+
+        for c in exp.cells:
+            print(f"{'finished' if is_finished(c, source) else 'to run  '}  {c.key}  {c.steps:,} steps"
+                  + (f"  --set {' '.join(c.arm.sets)}" if c.arm.sets else ""))
+        print(f"{len(exp.cells)} runs, {exp.total_steps():,} env steps")
+        return 0
+    failed = []
+    if not args.report_only:
+        failed = run_experiment(exp, source, scratch, jobs=args.jobs, commit=args.commit)
+    report = write_experiment_report(exp, source, command, out=out, per_task_reports=exp.name != "ptime")
+    print(f"report: {report}")
+    if failed:
+        print(f"{len(failed)} runs failed: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

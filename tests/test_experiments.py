@@ -1,0 +1,123 @@
+"""The experiment runner: grid expansion, resume skipping finished runs, reports over partial grids."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from edison.experiments import Arm, Cell, Experiment, compare, grid, is_finished, run_experiment, \
+    write_experiment_report
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _paper():
+    spec = importlib.util.spec_from_file_location("paper_benchmark", ROOT / "benchmarks" / "paper.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_grid_expands_every_task_arm_seed_in_order():
+    a, b = Arm("edison", "edison"), Arm("abl", "edison", ("reeval_every=0",))
+    cells = grid(["tetris", "pattern"], [a, b], 2, {"tetris": 100, "pattern": 200}, {"pattern": {"size": 6}})
+    assert [c.key for c in cells] == [
+        "tetris/edison/seed0", "tetris/edison/seed1", "tetris/abl/seed0", "tetris/abl/seed1",
+        "pattern/edison/seed0", "pattern/edison/seed1", "pattern/abl/seed0", "pattern/abl/seed1"]
+    assert [c.steps for c in cells] == [100] * 4 + [200] * 4
+    assert cells[4].task_args == (("size", 6),) and cells[0].task_args == ()
+    args = cells[2].train_args(Path("/nonexistent/run"))
+    assert args[args.index("--set") + 1] == "reeval_every=0"
+    assert args[args.index("--steps") + 1] == "100"
+    with pytest.raises(ValueError, match="differ"):
+        grid(["tetris"], [a, Arm("edison", "transform2act")], 1, 10)
+    with pytest.raises(ValueError, match="unknown method"):
+        Arm("x", "bogus")
+    with pytest.raises(ValueError, match="twice"):
+        Experiment("e", "E", "", cells + cells[:1])
+
+
+def test_paper_experiments_cover_the_papers_grids():
+    exps = _paper().experiments()
+    main = exps["main"]
+    assert main.tasks == ["swimmer", "locomotion2d", "locomotion3d", "gapcrosser"]
+    assert main.labels("gapcrosser") == ["edison", "fixed:0.5", "transform2act"]
+    assert len(main.cells) == 4 * 3 * 3 and {c.steps for c in main.cells} == {2_000_000}
+    blocks = exps["blocks"]
+    assert blocks.tasks == ["tetris", "pattern"] and len(blocks.cells) == 2 * 4 * 5
+    psweep = exps["psweep"]
+    assert psweep.labels("tetris")[:11] == [f"fixed:{p / 10:.1f}" for p in range(11)]
+    assert psweep.labels("tetris")[-1] == "edison" and len(psweep.cells) == 3 * 12 * 3
+    abl = exps["ablations"]
+    noreeval = [c for c in abl.cells if c.label == "no-reevaluation"]
+    assert noreeval and all(c.arm.sets == ("reeval_every=0",) for c in noreeval)
+    assert {c.arm.method for c in abl.cells if c.label == "no-exploration"} == {"fixed:0.0"}
+    assert all(c.label == "edison" for c in exps["ptime"].cells) and len(exps["ptime"].cells) == 4 * 3
+    small = _paper().experiments(seeds=1, steps=1000, tasks=["tetris"])["blocks"]
+    assert small.tasks == ["tetris"] and len(small.cells) == 4 and {c.steps for c in small.cells} == {1000}
+
+
+def test_runner_skips_finished_runs_and_reports_partial_grids(tmp_path):
+    results, scratch = tmp_path / "results", tmp_path / "scratch"
+    arm, other = Arm("transform2act", "transform2act"), Arm("edison", "edison")
+    first = Cell("tetris", arm, 0, 2000)
+    exp1 = Experiment("t", "T", "one run", (first,))
+    log: list[str] = []
+    assert run_experiment(exp1, results, scratch, jobs=1, log=log.append) == []
+    done = first.result_dir(results)
+    assert is_finished(first, results)
+    assert (done / "metrics.csv").is_file() and (done / "designs" / "best_1.json").is_file()
+    assert not (done / "checkpoints").exists(), "artifacts only, no checkpoints"
+    assert (first.scratch_dir(scratch) / "checkpoints").is_dir()
+    stamp = (done / "summary.json").stat().st_mtime_ns
+    summary = json.loads((done / "summary.json").read_text())
+
+    # The grid grows: the finished run is skipped, the new one runs.
+    second = Cell("tetris", other, 0, 2000)
+    exp2 = Experiment("t", "T", "two runs", (first, second), reference="transform2act")
+    log.clear()
+    assert run_experiment(exp2, results, scratch, jobs=2, log=log.append) == []
+    assert "2 runs, 1 finished, 1 to go" in log[0]
+    assert [line for line in log[1:] if "tetris/transform2act" in line] == []
+    assert (done / "summary.json").stat().st_mtime_ns == stamp
+    assert json.loads((done / "summary.json").read_text()) == summary
+    assert is_finished(second, results)
+    log.clear()
+    run_experiment(exp2, results, scratch, jobs=2, log=log.append)
+    assert "2 finished, 0 to go" in log[0] and len(log) == 1
+
+    # A report over a partial grid: one more arm that has not run.
+    missing = Cell("tetris", Arm("exploit", "exploit"), 0, 2000)
+    exp3 = Experiment("t", "Tiny", "three runs", (first, second, missing), reference="transform2act")
+    report = write_experiment_report(exp3, results, "python benchmarks/paper.py tiny").read_text()
+    assert report.splitlines()[2:3] == ["```"] and "python benchmarks/paper.py tiny" in report
+    assert "3 runs, 2 finished" in report
+    row = {line.split("|")[1].strip(): line for line in report.splitlines() if line.startswith("| ")}
+    assert "| 0/1 |" in row["exploit"] and "| 1/1 |" in row["edison"]
+    assert "too few seeds" in row["edison"] and "reference" in row["transform2act"]
+    final = f"{summary['eval_return']:.3g}" if abs(summary["eval_return"]) < 10 else f"{summary['eval_return']:.1f}"
+    assert final in row["transform2act"]
+    assert (results / "tetris" / "report.md").is_file() and (results / "tetris" / "eval_return.png").is_file()
+
+    # The same folder with other settings is refused, not mixed into the report.
+    with pytest.raises(ValueError, match="different run"):
+        is_finished(Cell("tetris", arm, 0, 3000), results)
+
+
+def test_an_interrupted_run_resumes_from_its_folder(tmp_path):
+    cell = Cell("tetris", Arm("edison", "edison"), 3, 500)
+    folder = cell.scratch_dir(tmp_path)
+    assert "--resume" not in cell.train_args(folder)
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text("{}")
+    assert cell.train_args(folder) == ["--resume", str(folder), "--quiet"]
+
+
+def test_compare_calls_a_difference_within_the_spread_no_difference():
+    assert compare([10, 12], [1, 2]) == "better"
+    assert compare([1, 2], [10, 12]) == "worse"
+    assert compare([10, 14], [11, 13]) == "no difference"
+    assert compare([10], [1, 2]) == "too few seeds"
