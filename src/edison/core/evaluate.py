@@ -70,7 +70,7 @@ class Evaluator:
         return design, out
 
     def top(self, policy: Policy, buffer: DesignBuffer) -> list[RankedDesign]:
-        entries = buffer.top(self.top_k)
+        entries = [e for e in buffer.top(len(buffer.entries)) if self.task.is_finished(e.design)][: self.top_k]
         rets = self.design_returns(policy, [e.design for e in entries])
         ranked = [RankedDesign(e.design, e.key, e.value, float(r)) for e, r in zip(entries, rets)]
         return sorted(ranked, key=lambda r: -r.eval_return)
@@ -78,6 +78,6 @@ class Evaluator:
     def evaluate(self, policy: Policy, buffer: DesignBuffer) -> tuple[dict[str, float], Any, list[RankedDesign]]:
         design, metrics = self.from_scratch(policy)
         ranked = self.top(policy, buffer)
-        metrics["top1_return"] = ranked[0].eval_return
-        metrics["topk_mean"] = float(np.mean([r.eval_return for r in ranked]))
+        metrics["top1_return"] = ranked[0].eval_return if ranked else float("nan")
+        metrics["topk_mean"] = float(np.mean([r.eval_return for r in ranked])) if ranked else float("nan")
         return metrics, design, ranked

@@ -124,6 +124,12 @@ class DesignTask(ABC):
     def design_apply(self, designs: Sequence[Design], step: int, actions: np.ndarray) -> list[Design]:
         """Apply one design action per design; returns new designs (inputs untouched)."""
 
+    def is_finished(self, design: Design) -> bool:
+        """Whether the control stage can run ``design``. True by default; False for a design that
+        the design stage has yet to build, such as a null design of empty blocks. Such a design
+        may sit in the buffer as a starting point, but is never ranked or evaluated."""
+        return True
+
     def design_stage(self, step: int) -> str:
         """The policy stage acting at design step ``step``: ``"design"`` unless the task's design
         steps differ in kind (a robot's skeleton steps and attribute steps, say), in which case it

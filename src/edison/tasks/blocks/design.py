@@ -1,9 +1,19 @@
 """The design half shared by the block tasks: a design is four blocks on 3x3 grids.
 
 A design is a tuple of four ints, each a valid block mask (see :mod:`.pieces`). Each design step
-the policy picks one of :data:`~.pieces.N_MOVES` moves for every block at once (no-op, or move a
-cell of the block so that it stays 4-connected). Block order, rotation and position inside the
-3x3 grid do not matter to either game, so :meth:`BlockDesignTask.design_key` forgets them.
+the policy picks one action for every block at once:
+
+* a finished block (4 cells) takes one of :data:`~.pieces.N_MOVES` moves: the no-op, or move one
+  of its cells so that it stays 4-connected;
+* when the null design has empty blocks (``null_blocks`` naming ``"empty"``), blocks are built cell
+  by cell, as in the paper's design MDP (appendix E.2.1): a block with fewer than 4 cells places
+  one square on an empty cell of its 3x3 grid, only where the cells can still become a valid
+  block. Designing from scratch then takes 4 design steps (at least), and refining a buffered
+  design moves cells of its finished blocks. The action space is the moves followed by the 9
+  placements (:data:`~.pieces.N_BUILD_ACTIONS`); with a finished null design it is the moves alone.
+
+Block order, rotation and position inside the 3x3 grid do not matter to either game, so
+:meth:`BlockDesignTask.design_key` forgets them.
 """
 
 from __future__ import annotations
@@ -22,6 +32,8 @@ N_BLOCKS = 4
 DESIGN_CELLS = N_BLOCKS * N_CELLS  # 36
 
 BlockDesign = tuple[int, int, int, int]
+EMPTY = "empty"
+"""The name of an empty block in ``null_blocks`` (the design is then built cell by cell)."""
 
 # Picture layout (pixels).
 _CELL_PX = 24
@@ -74,11 +86,27 @@ class BlockDesignTask(DesignTask):
                 f"null_blocks must name {N_BLOCKS} shapes (one of {', '.join(pieces.SHAPES)} each); got {null_blocks!r}"
             )
         for name in null_blocks:
-            if name not in pieces.SHAPES:
-                raise ValueError(f"null_blocks: unknown shape {name!r}; choose from {', '.join(pieces.SHAPES)}")
+            if name not in pieces.SHAPES and name != EMPTY:
+                raise ValueError(f"null_blocks: unknown shape {name!r}; choose from "
+                                 f"{', '.join(pieces.SHAPES)} or {EMPTY!r}")
         self.design_steps = int(design_steps)
         self.null_blocks = tuple(null_blocks)
-        self._null = tuple(pieces.SHAPES[n] for n in self.null_blocks)
+        self._null = tuple(0 if n == EMPTY else pieces.SHAPES[n] for n in self.null_blocks)
+        #: blocks are built cell by cell from an empty null block (the moves-and-placements space)
+        self.builds = EMPTY in self.null_blocks
+        if self.builds and self.design_steps < pieces.BLOCK_CELLS:
+            raise ValueError(f"design_steps must be >= {pieces.BLOCK_CELLS} when null_blocks has {EMPTY!r} blocks "
+                             f"(one square per block and step); got {design_steps}")
+        if self.builds:
+            self.n_design_actions = pieces.N_BUILD_ACTIONS
+            self._action_valid, self._action_result = pieces.BUILD_VALID, pieces.BUILD_RESULT
+        else:
+            self.n_design_actions = N_MOVES
+            self._action_valid, self._action_result = pieces.MOVE_VALID, pieces.MOVE_RESULT
+
+    def is_finished(self, design: BlockDesign) -> bool:
+        """Whether every block has its 4 cells (only finished designs can be played)."""
+        return all(pieces.is_block(b) for b in design)
 
     # -- designs ---------------------------------------------------------------------------
     def null_design(self) -> BlockDesign:
@@ -97,7 +125,7 @@ class BlockDesignTask(DesignTask):
             x[i, :DESIGN_CELLS] = design_vector(tuple(d))
             masks[i] = d
         x[:, DESIGN_CELLS + step] = 1.0
-        return {"x": x, "mask": pieces.MOVE_VALID[masks]}
+        return {"x": x, "mask": self._action_valid[masks]}
 
     def design_apply(self, designs: Sequence[BlockDesign], step: int, actions: np.ndarray) -> list[BlockDesign]:
         actions = np.asarray(actions)
@@ -105,23 +133,27 @@ class BlockDesignTask(DesignTask):
             raise ValueError(f"design actions must have shape ({len(designs)}, {N_BLOCKS}); got {actions.shape}")
         if actions.size and not np.issubdtype(actions.dtype, np.integer):
             raise ValueError(f"design actions must be integers; got dtype {actions.dtype}")
-        if actions.size and (actions.min() < 0 or actions.max() >= N_MOVES):
-            raise ValueError(f"design actions must lie in 0..{N_MOVES - 1}; got {actions.min()}..{actions.max()}")
+        n_actions = self.n_design_actions
+        if actions.size and (actions.min() < 0 or actions.max() >= n_actions):
+            raise ValueError(f"design actions must lie in 0..{n_actions - 1}; got {actions.min()}..{actions.max()}")
         masks = np.array([tuple(d) for d in designs], dtype=np.int64).reshape(len(designs), N_BLOCKS)
-        ok = pieces.MOVE_VALID[masks, actions]
+        ok = self._action_valid[masks, actions]
         if not ok.all():
             i, b = map(int, np.argwhere(~ok)[0])
+            finished = pieces.popcount(int(masks[i, b])) == pieces.BLOCK_CELLS
+            why = ("the block would not stay connected" if finished else
+                   "an unfinished block only places a square where it can still become a valid block")
             raise ValueError(
                 f"design action {int(actions[i, b])} is not allowed for block {b} of design {i} "
-                f"({'/'.join(pieces.to_rows(int(masks[i, b])))}) at design step {step}: the block would not stay connected"
+                f"({'/'.join(pieces.to_rows(int(masks[i, b])))}) at design step {step}: {why}"
             )
-        new = pieces.MOVE_RESULT[masks, actions]
+        new = self._action_result[masks, actions]
         return [tuple(int(v) for v in row) for row in new]  # type: ignore[misc]
 
     # -- policies ----------------------------------------------------------------------------
     def make_policy(self, hidden: Sequence[int], seed: int) -> MLPPolicy:
         return MLPPolicy(
-            StageSpec(DESIGN_CELLS + self.design_steps, N_BLOCKS, N_MOVES),
+            StageSpec(DESIGN_CELLS + self.design_steps, N_BLOCKS, self.n_design_actions),
             StageSpec(self.control_obs_dim, 1, self.n_control_actions, self.control_cell_scores),
             hidden,
             seed,
@@ -157,6 +189,9 @@ class BlockDesignTask(DesignTask):
                     )
             mask = pieces.from_rows(rows)
             n = pieces.popcount(mask)
+            if self.builds and n < pieces.BLOCK_CELLS and pieces.EXTENDABLE[mask]:
+                out.append(mask)  # a block still being built (the null design's empty blocks)
+                continue
             if n != pieces.BLOCK_CELLS:
                 raise DesignError(f"block {i}: expected exactly {pieces.BLOCK_CELLS} filled cells; found {n} in {'/'.join(rows)}")
             if not pieces.is_connected(mask):

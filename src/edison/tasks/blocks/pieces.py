@@ -189,6 +189,52 @@ def _move_tables() -> tuple[np.ndarray, np.ndarray]:
 MOVE_RESULT, MOVE_VALID = _move_tables()
 
 
+def _extendable() -> np.ndarray:
+    ok = np.zeros(FULL + 1, dtype=bool)
+    for m in VALID_MASKS:
+        sub = m
+        while True:  # every subset of a valid block, the empty mask included
+            ok[sub] = True
+            if sub == 0:
+                break
+            sub = (sub - 1) & m
+    return ok
+
+
+#: ``EXTENDABLE[mask]``: the mask is a subset of some valid block (so it can be completed).
+EXTENDABLE = _extendable()
+EXTENDABLE.setflags(write=False)
+
+N_BUILD_ACTIONS = N_MOVES + N_CELLS  # 30
+"""Design actions when blocks are built cell by cell: the :data:`N_MOVES` moves, then one
+"place a square on cell ``i``" action per cell (action ``N_MOVES + i``)."""
+
+
+def _build_tables() -> tuple[np.ndarray, np.ndarray]:
+    result = np.zeros((FULL + 1, N_BUILD_ACTIONS), dtype=np.int16)
+    valid = np.zeros((FULL + 1, N_BUILD_ACTIONS), dtype=bool)
+    result[:, :N_MOVES] = MOVE_RESULT
+    for m in range(FULL + 1):
+        result[m, N_MOVES:] = m
+        if popcount(m) == BLOCK_CELLS:
+            valid[m, :N_MOVES] = MOVE_VALID[m]  # a finished block is refined by moves (or left)
+        elif EXTENDABLE[m]:
+            for i in range(N_CELLS):  # an unfinished one only grows, towards some valid block
+                new = m | (1 << i)
+                if new != m and EXTENDABLE[new]:
+                    result[m, N_MOVES + i] = new
+                    valid[m, N_MOVES + i] = True
+    result.setflags(write=False)
+    valid.setflags(write=False)
+    return result, valid
+
+
+#: Like :data:`MOVE_RESULT` / :data:`MOVE_VALID` over :data:`N_BUILD_ACTIONS` actions: a block
+#: with fewer than 4 cells may only place a square (so that it can still become a valid block);
+#: a finished block may move a cell or do nothing.
+BUILD_RESULT, BUILD_VALID = _build_tables()
+
+
 def move(mask: int, action: int) -> int:
     """Apply one design action to one block; forbidden actions raise ``ValueError``."""
     if not 0 <= action < N_MOVES:
