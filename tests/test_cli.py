@@ -81,7 +81,7 @@ def err(capsys):
     (["--task", "tetris", "--method", "fixed:-0.1"], "p must be in [0, 1]"),
     (["--task", "tetris", "--method", "fixed"], "needs p"),
     (["--task", "tetris", "--method", "edison", "--p", "0.5"], "only used by method 'fixed'"),
-    (["--task", "tetris", "--set", "batch_size=-4"], "batch_size must be a positive integer"),
+    (["--task", "tetris", "--set", "batch_size=-4"], "batch_size must be >= 1"),
     (["--task", "tetris", "--set", "no_such_key=1"], "cannot --set 'no_such_key'"),
     (["--task", "tetris", "--task-arg", "width=2"], "width"),
     (["--task", "tetris", "--task-arg", "colour=3"], "bad arguments for task 'tetris'"),

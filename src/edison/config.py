@@ -1,67 +1,114 @@
 """Typed run configuration: defaults, per-task presets, validation with messages that say what to change.
 
-Precedence: the dataclass defaults below < the task's ``train_defaults`` < what the user sets
-(CLI flags / ``--set key=value`` / the Python API). The resolved config is saved as
-``config.json`` in every run folder, and a run can be rebuilt from it alone.
+Precedence: the defaults below < the task's ``train_defaults`` < what the user sets (CLI flags /
+``--set key=value`` / the Python API). The resolved config is saved as ``config.json`` in every
+run folder, and a run can be rebuilt from it alone.
+
+Every field has a type, a range and (numbers) a finite check, enforced by pydantic in strict
+mode: an integer field takes integers only (not ``true``, not ``2.5``), a float field takes
+numbers but not booleans, strings, NaN or infinities. Sizes are bounded by what a run can use;
+a bad value raises :class:`ConfigError` with one line per problem, each naming its field.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
-from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated, Any, Literal
 
-from edison.core.meta import METHODS, check_p
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from edison.core.meta import METHODS
+
+__all__ = ["Config", "ConfigError", "FIXED_AT_START", "apply_overrides", "resolve"]
 
 
 class ConfigError(ValueError):
     """A configuration value that cannot be used; the message says what to change."""
 
 
-@dataclass
-class Config:
-    task: str = "tetris"  #: registered task name
-    method: str = "edison"  #: edison | fixed | transform2act | exploit
-    p: float | None = None  #: design-from-scratch probability for method "fixed"
-    seed: int = 0  #: seeds every random stream of the run
-    steps: int = 150_000  #: environment steps to train for (design steps included)
-    task_args: dict[str, Any] = field(default_factory=dict)  #: keyword arguments of the task
+def _int(lo: int, hi: int) -> Any:
+    return Annotated[int, Field(ge=lo, le=hi)]
+
+
+def _float(*, gt: float | None = None, ge: float | None = None, le: float | None = None) -> Any:
+    return Annotated[float, Field(gt=gt, ge=ge, le=le)]
+
+
+BIG = 10**12
+
+#: Settings given at the start of a run (its identity); ``--set`` cannot change them.
+FIXED_AT_START = ("task", "method", "p", "seed", "steps", "task_args")
+
+
+class Config(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, validate_assignment=True, allow_inf_nan=False,
+                              validate_default=True)
+
+    task: Annotated[str, Field(min_length=1, max_length=200)] = "tetris"  #: task name (or module:Class)
+    method: Literal[METHODS] = "edison"  #: edison | fixed | transform2act | exploit
+    p: _float(ge=0.0, le=1.0) | None = None  #: design-from-scratch probability for method "fixed"
+    seed: _int(0, 2**31 - 1) = 0  #: seeds every random stream of the run
+    steps: _int(1, BIG) = 150_000  #: environment steps to train for (design steps included)
+    task_args: dict[str, Any] = Field(default_factory=dict)  #: keyword arguments of the task
 
     # sampling
-    num_envs: int = 16  #: control-env slots stepped together (one batched policy call per tick)
-    batch_size: int = 2048  #: steps per PPO iteration (whole trajectories, so slightly more)
-    restart_min: int = 1  #: free slots that start new trajectories together (all, if fewer slots)
-    workers: int = 1  #: rollout workers, each with num_envs slots; the batch is split among them
+    num_envs: _int(1, 4096) = 16  #: control-env slots stepped together (one batched policy call per tick)
+    batch_size: _int(1, 10**8) = 2048  #: steps per PPO iteration (whole trajectories, so slightly more)
+    restart_min: _int(1, 4096) = 1  #: free slots that start new trajectories together (all, if fewer slots)
+    workers: _int(1, 1024) = 1  #: rollout workers, each with num_envs slots; the batch is split among them
 
     # PPO
-    gamma: float = 0.99  #: discount
-    lam: float = 0.95  #: GAE lambda
-    lr: float = 3e-4  #: actor learning rate (Adam)
-    critic_lr: float = 1e-3  #: critic learning rate (Adam)
-    epochs: int = 8  #: passes over each batch
-    minibatch: int = 512  #: samples per gradient step
-    clip: float = 0.2  #: PPO ratio clip
-    vf_coef: float = 0.5  #: value-loss weight
-    ent_coef: float = 0.01  #: entropy bonus
-    max_grad_norm: float = 0.5  #: gradient-norm clip (actors and critics each)
-    target_kl: float | None = None  #: stop an update's epochs early past this approx-KL
-    hidden: list[int] = field(default_factory=lambda: [256, 256])  #: hidden layer widths
+    gamma: _float(ge=0.0, le=1.0) = 0.99  #: discount
+    lam: _float(ge=0.0, le=1.0) = 0.95  #: GAE lambda
+    lr: _float(gt=0.0, le=1.0) = 3e-4  #: actor learning rate (Adam)
+    critic_lr: _float(gt=0.0, le=1.0) = 1e-3  #: critic learning rate (Adam)
+    epochs: _int(1, 1000) = 8  #: passes over each batch
+    minibatch: _int(1, 10**8) = 512  #: samples per gradient step
+    clip: _float(gt=0.0, le=10.0) = 0.2  #: PPO ratio clip
+    vf_coef: _float(ge=0.0, le=1e6) = 0.5  #: value-loss weight
+    ent_coef: _float(ge=0.0, le=1e6) = 0.01  #: entropy bonus
+    max_grad_norm: _float(gt=0.0, le=1e9) = 0.5  #: gradient-norm clip (actors and critics each)
+    target_kl: _float(gt=0.0, le=1e3) | None = None  #: stop an update's epochs early past this approx-KL
+    hidden: Annotated[list[_int(1, 16384)], Field(min_length=1, max_length=16)] = \
+        Field(default_factory=lambda: [256, 256])  #: hidden layer widths
 
     # design buffer and bandits
-    buffer_size: int = 500  #: design-buffer capacity N
-    buffer_temperature: float = 0.5  #: softmax temperature over standardised buffer values
-    buffer_ema: float = 0.3  #: weight of a new return when a stored design is refreshed
-    bandits: int = 7  #: bandits in the population K
-    bandit_window: int = 100  #: recent returns per arm that define its value
+    buffer_size: _int(1, 10**6) = 500  #: design-buffer capacity N
+    buffer_temperature: _float(gt=0.0, le=1e6) = 0.5  #: softmax temperature over standardised buffer values
+    buffer_ema: _float(gt=0.0, le=1.0) = 0.3  #: weight of a new return when a stored design is refreshed
+    bandits: _int(1, 1000) = 7  #: bandits in the population K
+    bandit_window: _int(1, 10**6) = 100  #: recent returns per arm that define its value
 
     # evaluation, checkpoints
-    eval_every: int = 1  #: evaluate every this many iterations (and at the end)
-    eval_episodes: int = 8  #: deterministic episodes per evaluation
-    top_k: int = 5  #: buffered designs re-evaluated for the top-k scores
-    checkpoint_every: int = 5  #: iterations between checkpoints (and at the end)
-    keep_checkpoints: int = 3  #: newest checkpoints kept on disk
-    torch_threads: int = 1  #: torch intra-op threads of this run
+    eval_every: _int(1, BIG) = 1  #: evaluate every this many iterations (and at the end)
+    eval_episodes: _int(1, 10**5) = 8  #: deterministic episodes per evaluation
+    top_k: _int(1, 10**4) = 5  #: buffered designs re-evaluated for the top-k scores
+    checkpoint_every: _int(1, BIG) = 5  #: iterations between checkpoints (and at the end)
+    keep_checkpoints: _int(1, 10**4) = 3  #: newest checkpoints kept on disk
+    torch_threads: _int(1, 1024) = 1  #: torch intra-op threads of this run
+
+    @model_validator(mode="after")
+    def _together(self) -> "Config":
+        if self.method == "fixed" and self.p is None:
+            raise ValueError("method 'fixed' needs p: pass --p P with P in [0, 1] (or --method fixed:P)")
+        if self.method != "fixed" and self.p is not None:
+            raise ValueError(f"p is only used by method 'fixed' (method is {self.method!r}); drop --p")
+        per_worker = self.batch_size // self.workers
+        if self.num_envs > max(per_worker, 1):
+            raise ValueError(f"num_envs ({self.num_envs}) is more than a worker's share of batch_size "
+                             f"({self.batch_size} // {self.workers} workers = {per_worker}): every slot starts a whole "
+                             f"trajectory, so lower num_envs or raise batch_size")
+        try:
+            json.dumps(self.task_args, allow_nan=False)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"task_args must be plain JSON values (no NaN or infinity): {e}") from None
+        return self
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        try:
+            super().__setattr__(name, value)
+        except ValidationError as e:
+            raise ConfigError(_message(e, "config")) from None
 
     # -- helpers -------------------------------------------------------------------------------
     @property
@@ -69,96 +116,109 @@ class Config:
         return f"fixed:{self.p:g}" if self.method == "fixed" else self.method
 
     def to_json(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        return self.model_dump(mode="python")
 
     @classmethod
-    def from_json(cls, data: dict[str, Any]) -> "Config":
+    def fields(cls) -> list[str]:
+        return list(cls.model_fields)
+
+    @classmethod
+    def build(cls, data: Any, where: str = "config") -> "Config":
+        """A validated config from a mapping; :class:`ConfigError` names every bad field."""
         if not isinstance(data, dict):
-            raise ConfigError("config must be a JSON object")
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ConfigError(f"unknown config keys: {', '.join(unknown)}")
-        return cls(**data)
+            raise ConfigError(f"{where} must be a JSON object (got {type(data).__name__})")
+        try:
+            return cls.model_validate(data)
+        except ValidationError as e:
+            raise ConfigError(_message(e, where)) from None
+
+    @classmethod
+    def from_json(cls, data: Any) -> "Config":
+        """A config from its JSON form; keys missing there take their defaults (older run folders)."""
+        return cls.build(data, "config")
 
     def validate(self) -> "Config":
-        if self.method not in METHODS:
-            raise ConfigError(f"unknown method {self.method!r}; choose one of: {', '.join(METHODS)}")
-        if self.method == "fixed":
-            if self.p is None:
-                raise ConfigError("method 'fixed' needs p: pass --p P with P in [0, 1] (or --method fixed:P)")
-            try:
-                check_p(self.p)
-            except ValueError as e:
-                raise ConfigError(str(e)) from None
-        elif self.p is not None:
-            raise ConfigError(f"--p is only used by method 'fixed' (method is {self.method!r}); drop --p")
-        positive = ["steps", "num_envs", "batch_size", "restart_min", "workers", "epochs", "minibatch", "buffer_size", "bandits",
-                    "bandit_window", "eval_every", "eval_episodes", "top_k", "checkpoint_every",
-                    "keep_checkpoints", "torch_threads"]
-        for name in positive:
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ConfigError(f"{name} must be a positive integer (got {v!r})")
-        for name in ["gamma", "lam"]:
-            v = getattr(self, name)
-            if not 0.0 <= v <= 1.0:
-                raise ConfigError(f"{name} must be in [0, 1] (got {v})")
-        for name in ["lr", "critic_lr", "clip", "max_grad_norm", "buffer_temperature"]:
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{name} must be > 0 (got {getattr(self, name)})")
-        if not 0.0 < self.buffer_ema <= 1.0:
-            raise ConfigError(f"buffer_ema must be in (0, 1] (got {self.buffer_ema})")
-        if self.vf_coef < 0 or self.ent_coef < 0:
-            raise ConfigError("vf_coef and ent_coef must be >= 0")
-        if not self.hidden or any((not isinstance(h, int)) or h < 1 for h in self.hidden):
-            raise ConfigError(f"hidden must be a non-empty list of positive widths (got {self.hidden!r})")
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise ConfigError(f"seed must be a non-negative integer (got {self.seed!r})")
+        """Already validated on construction and on every assignment; kept for callers."""
         return self
 
 
-def _coerce(name: str, text: str, current: Any) -> Any:
-    """Parse ``text`` for config field ``name`` (JSON first, so lists/null/numbers work)."""
+def _message(err: ValidationError, where: str) -> str:
+    parts = []
+    for e in err.errors(include_url=False):
+        loc = ".".join(str(x) for x in e["loc"])
+        msg = e["msg"].removeprefix("Value error, ")
+        if e["type"] == "extra_forbidden":
+            parts.append(f"unknown {where} key {loc!r}; known keys: {', '.join(Config.fields())}")
+        elif e["type"] == "value_error" and not loc:
+            parts.append(msg)  # a rule across fields: its message names them
+        else:
+            if e["type"] == "literal_error" and loc == "method":
+                msg = f"must be one of: {', '.join(METHODS)}"
+            else:
+                msg = _PLAIN.get(e["type"], msg).format(**e.get("ctx", {}))
+            parts.append(f"{loc} {msg} (got {_short(e.get('input'))})")
+    return "; ".join(parts)
+
+
+_PLAIN = {
+    "greater_than_equal": "must be >= {ge}", "greater_than": "must be > {gt}",
+    "less_than_equal": "must be <= {le}", "less_than": "must be < {lt}",
+    "int_type": "must be an integer", "float_type": "must be a number", "finite_number": "must be a finite number",
+    "string_type": "must be text", "list_type": "must be a list", "dict_type": "must be an object",
+    "too_short": "must have at least {min_length} item(s)", "too_long": "must have at most {max_length} item(s)",
+    "string_too_short": "must not be empty", "string_too_long": "must be at most {max_length} characters",
+}
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value: JSON when it parses (numbers, lists, null, true/false), else the text.
+    Non-standard JSON numbers (NaN, Infinity) stay text, so the field's type rejects them."""
+    def reject(const: str) -> Any:
+        raise ValueError(const)
+
     try:
-        value = json.loads(text)
-    except json.JSONDecodeError:
-        value = text
-    if isinstance(current, bool) or isinstance(value, bool):
-        return value
-    if isinstance(current, float) and isinstance(value, int):
-        return float(value)
-    return value
+        return json.loads(text, parse_constant=reject)
+    except (ValueError, RecursionError):
+        return text
 
 
-def apply_overrides(cfg: Config, pairs: list[str]) -> Config:
-    """Apply ``key=value`` strings; ``task.key=value`` sets a task argument."""
-    names = {f.name: f for f in dataclasses.fields(Config)}
+def _apply_pairs(data: dict[str, Any], pairs: list[str]) -> dict[str, Any]:
+    data = dict(data)
+    task_args = dict(data.get("task_args") or {})
     for pair in pairs:
         key, sep, text = pair.partition("=")
         if not sep:
             raise ConfigError(f"--set expects key=value (got {pair!r})")
         key = key.strip()
         if key.startswith("task."):
-            try:
-                cfg.task_args[key[5:]] = json.loads(text)
-            except json.JSONDecodeError:
-                cfg.task_args[key[5:]] = text
+            if not key[5:]:
+                raise ConfigError(f"--set {pair!r}: name the task argument, as task.NAME=VALUE")
+            task_args[key[5:]] = parse_value(text)
             continue
-        if key not in names or key in ("task", "method", "p", "seed", "steps", "task_args"):
-            settable = sorted(set(names) - {"task", "method", "p", "seed", "steps", "task_args"})
+        if key not in Config.model_fields or key in FIXED_AT_START:
+            settable = [f for f in Config.fields() if f not in FIXED_AT_START]
             raise ConfigError(f"cannot --set {key!r}; settable keys: {', '.join(settable)} (and task.<arg>)")
-        setattr(cfg, key, _coerce(key, text, getattr(cfg, key)))
-    return cfg
+        data[key] = parse_value(text)
+    data["task_args"] = task_args
+    return data
+
+
+def apply_overrides(cfg: Config, pairs: list[str]) -> Config:
+    """Apply ``key=value`` strings; ``task.key=value`` sets a task argument."""
+    return Config.build(_apply_pairs(cfg.to_json(), list(pairs)), "--set")
 
 
 def resolve(task_defaults: dict[str, Any], user: dict[str, Any], overrides: list[str] = ()) -> Config:
-    """Defaults < task presets < user values < ``key=value`` overrides, validated."""
-    cfg = Config()
-    names = {f.name for f in dataclasses.fields(Config)}
-    for source in (task_defaults, user):
+    """Defaults < task presets < user values < ``key=value`` overrides, validated once."""
+    data: dict[str, Any] = {}
+    for where, source in (("task default", task_defaults), ("setting", user)):
         for k, v in source.items():
-            if k not in names:
-                raise ConfigError(f"unknown config key {k!r}")
-            setattr(cfg, k, dict(v) if k == "task_args" else v)
-    return apply_overrides(cfg, list(overrides)).validate()
+            if k not in Config.model_fields:
+                raise ConfigError(f"unknown {where} {k!r}; known keys: {', '.join(Config.fields())}")
+            data[k] = dict(v) if k == "task_args" else v
+    return Config.build(_apply_pairs(data, list(overrides)), "config")

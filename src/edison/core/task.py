@@ -38,6 +38,17 @@ class DesignError(ValueError):
     """Raised by a task for a design (or design file) it cannot accept; the message says why."""
 
 
+def check_int(name: str, value: Any, lo: int, hi: int, why: str = "") -> int:
+    """``value`` as an int in ``[lo, hi]``, else ``ValueError`` naming ``name`` (for task
+    arguments: integers only, not booleans or floats; ``why`` explains the bound)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer; got {value!r}")
+    if not lo <= value <= hi:
+        reason = f" ({why})" if why else ""
+        raise ValueError(f"{name} must be in {lo}..{hi}{reason}; got {value}")
+    return int(value)
+
+
 @dataclass
 class StepResult:
     """What :meth:`ControlEnv.step` returns for the stepped envs (arrays of the stepped batch)."""

@@ -17,7 +17,7 @@ from typing import Sequence
 
 import numpy as np
 
-from edison.core.task import ControlEnv, StepResult
+from edison.core.task import ControlEnv, StepResult, check_int
 from edison.tasks.blocks import pieces
 from edison.tasks.blocks.design import (
     DESIGN_CELLS,
@@ -232,17 +232,11 @@ class PatternTask(BlockDesignTask):
         null_blocks: Sequence[str] = ("T", "T", "T", "T"),
     ):
         super().__init__(design_steps=design_steps, null_blocks=null_blocks)
-        for arg, val, lo in (
-            ("size", size, 3),
-            ("pieces_per_target", pieces_per_target, 1),
-            ("n_train_targets", n_train_targets, 1),
-            ("n_heldout_targets", n_heldout_targets, 1),
-            ("family_seed", family_seed, 0),
-        ):
-            if isinstance(val, bool) or not isinstance(val, (int, np.integer)):
-                raise ValueError(f"{arg} must be an integer; got {val!r}")
-            if val < lo:
-                raise ValueError(f"{arg} must be >= {lo}; got {val}")
+        check_int("size", size, 3, 32, "the grid is observed cell by cell and scored per placement")
+        check_int("pieces_per_target", pieces_per_target, 1, 256)
+        check_int("n_train_targets", n_train_targets, 1, 100_000)
+        check_int("n_heldout_targets", n_heldout_targets, 1, 100_000)
+        check_int("family_seed", family_seed, 0, 2**31 - 1)
         if pieces_per_target * pieces.BLOCK_CELLS > size * size:
             raise ValueError(
                 f"{pieces_per_target} pieces of {pieces.BLOCK_CELLS} cells cannot fit a {size}x{size} grid; "

@@ -22,7 +22,7 @@ from typing import Sequence
 
 import numpy as np
 
-from edison.core.task import ControlEnv, StepResult
+from edison.core.task import ControlEnv, StepResult, check_int
 from edison.tasks.blocks import pieces
 from edison.tasks.blocks.design import (
     DESIGN_CELLS,
@@ -37,6 +37,7 @@ from edison.tasks.blocks.design import (
 )
 
 N_ROTATIONS = 4
+MAX_WIDTH, MAX_HEIGHT = 64, 256
 
 
 @lru_cache(maxsize=16384)
@@ -197,15 +198,9 @@ class TetrisTask(BlockDesignTask):
         null_blocks: Sequence[str] = ("T", "T", "T", "T"),
     ):
         super().__init__(design_steps=design_steps, null_blocks=null_blocks)
-        for arg, val, lo, why in (
-            ("width", width, 3, "a rotated block can be 3 cells wide"),
-            ("height", height, 4, "a rotated block can be 3 cells tall and needs room to land"),
-            ("max_placements", max_placements, 1, "it is the episode's time limit"),
-        ):
-            if isinstance(val, bool) or not isinstance(val, (int, np.integer)):
-                raise ValueError(f"{arg} must be an integer; got {val!r}")
-            if val < lo:
-                raise ValueError(f"{arg} must be >= {lo} ({why}); got {val}")
+        check_int("width", width, 3, MAX_WIDTH, "a rotated block can be 3 cells wide; the board is observed cell by cell")
+        check_int("height", height, 4, MAX_HEIGHT, "a rotated block can be 3 cells tall and needs room to land")
+        check_int("max_placements", max_placements, 1, 10**6, "it is the episode's time limit")
         try:
             topout_penalty = float(topout_penalty)
         except (TypeError, ValueError):

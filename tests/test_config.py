@@ -1,0 +1,81 @@
+"""Strict, typed configuration: every bad value is one message naming its field, before anything runs."""
+
+import json
+
+import pytest
+
+from edison.cli import main
+from edison.config import Config, ConfigError, apply_overrides, resolve
+
+
+def err(capsys) -> str:
+    return capsys.readouterr().err
+
+
+@pytest.mark.parametrize("pair, needle", [
+    ("lr=abc", "lr must be a number (got 'abc')"),
+    ("gamma=abc", "gamma must be a number"),
+    ("clip=abc", "clip must be a number"),
+    ("lr=Infinity", "lr must be a number (got 'Infinity')"),
+    ("vf_coef=NaN", "vf_coef must be a number (got 'NaN')"),
+    ("clip=Infinity", "clip must be a number"),
+    ("target_kl=-1", "target_kl must be > 0"),
+    ("target_kl=abc", "target_kl"),
+    ("epochs=2.5", "epochs must be an integer (got 2.5)"),
+    ("epochs=true", "epochs must be an integer (got True)"),
+    ("lr=true", "lr must be a number (got True)"),
+    ("hidden=[32,true]", "hidden.1 must be an integer"),
+    ("hidden=[]", "hidden must have at least 1 item"),
+    ("gamma=1.5", "gamma must be <= 1"),
+    ("num_envs=100000", "num_envs must be <= 4096"),
+    ("num_envs=4000", "num_envs (4000) is more than a worker's share of batch_size"),
+    ("buffer_ema=0", "buffer_ema must be > 0"),
+])
+def test_bad_set_values_are_one_line_naming_the_field(tmp_path, capsys, pair, needle):
+    out = tmp_path / "run"
+    assert main(["train", "--task", "tetris", "--steps", "2000", "--set", pair, "--out", str(out), "--quiet"]) == 2
+    msg = err(capsys)
+    assert msg.startswith("edison: error:") and needle in msg and msg.count("\n") == 1, msg
+    assert not out.exists()
+
+
+def test_the_same_values_in_a_config_file_are_rejected_by_name():
+    good = Config().to_json()
+    for key, value, needle in [("lr", "abc", "lr must be a number"), ("gamma", float("nan"), "gamma must be a finite"),
+                               ("clip", float("inf"), "clip must be a finite"), ("target_kl", -1.0, "target_kl must be > 0"),
+                               ("seed", 2**70, "seed must be <= 2147483647"), ("steps", True, "steps must be an integer"),
+                               ("colour", 1, "unknown config key 'colour'")]:
+        with pytest.raises(ConfigError, match=needle.replace("(", r"\(")):
+            Config.from_json({**good, key: value})
+
+
+def test_seed_overflow_is_a_plain_message(tmp_path, capsys):
+    assert main(["train", "--task", "tetris", "--seed", str(2**64), "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    assert "seed must be <= 2147483647" in err(capsys)
+
+
+def test_defaults_and_overrides_keep_their_types_and_json_is_standard():
+    cfg = resolve({"steps": 1000}, {"task": "tetris", "seed": 3}, ["lr=1", "hidden=[8, 8]", "task.width=8"])
+    assert cfg.lr == 1.0 and isinstance(cfg.lr, float) and cfg.hidden == [8, 8] and cfg.task_args == {"width": 8}
+    text = json.dumps(cfg.to_json(), allow_nan=False)
+    assert Config.from_json(json.loads(text)) == cfg
+    # keys missing from an older config.json take their defaults
+    old = cfg.to_json()
+    del old["top_k"]
+    assert Config.from_json(old).top_k == Config().top_k
+    with pytest.raises(ConfigError, match="cannot --set 'seed'"):
+        apply_overrides(cfg, ["seed=4"])
+    with pytest.raises(ConfigError, match="settable keys"):
+        apply_overrides(cfg, ["nonsense=1"])
+    with pytest.raises(ConfigError, match="lr must be > 0"):
+        cfg.lr = 0.0  # assignments are validated too
+
+
+@pytest.mark.parametrize("arg, needle", [
+    ("width=100000", "width must be in 3..64"),
+    ("height=1000000", "height must be in 4..256"),
+    ("width=true", "width must be an integer"),
+])
+def test_task_sizes_are_bounded(tmp_path, capsys, arg, needle):
+    assert main(["train", "--task", "tetris", "--task-arg", arg, "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    assert needle in err(capsys)
