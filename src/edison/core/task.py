@@ -182,23 +182,115 @@ def task_stages(task: DesignTask) -> tuple[str, ...]:
 TaskFactory = Callable[..., DesignTask]
 _REGISTRY: dict[str, TaskFactory] = {}
 
+ENTRY_POINT_GROUP = "edison.tasks"
+"""Python entry-point group through which installed packages offer tasks (name = factory)."""
+
 
 def register_task(name: str, factory: TaskFactory) -> None:
-    """Make a task available to the trainer and the CLI under ``name``."""
+    """Make a task available under ``name`` in this process (the CLI, and workers that run in
+    this process). Worker processes, sweeps and Ray workers start fresh: a task they must build
+    is found through an entry point of group ``edison.tasks`` or an import path instead."""
     if not name or not name.replace("_", "").replace("-", "").isalnum():
         raise ValueError(f"task name {name!r} must be alphanumeric (with - or _)")
     _REGISTRY[name] = factory
 
 
+def _entry_points() -> dict[str, Any]:
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
 def task_names() -> list[str]:
-    return sorted(_REGISTRY)
+    """Tasks known by name: registered in this process, or installed as entry points."""
+    return sorted(set(_REGISTRY) | set(_entry_points()))
+
+
+def _import_path(spec: str) -> TaskFactory:
+    import importlib
+
+    module, _, attr = spec.partition(":")
+    if not module or not attr:
+        raise ValueError(f"task {spec!r}: an import path is written package.module:Class")
+    try:
+        obj: Any = importlib.import_module(module)
+    except ImportError as e:
+        raise ValueError(f"task {spec!r}: cannot import {module!r} ({e})") from None
+    for part in attr.split("."):
+        try:
+            obj = getattr(obj, part)
+        except AttributeError:
+            raise ValueError(f"task {spec!r}: {module!r} has no {attr!r}") from None
+    if not callable(obj):
+        raise ValueError(f"task {spec!r}: {attr!r} is not a class or function")
+    return obj
+
+
+def _unknown(name: str) -> ValueError:
+    return ValueError(f"unknown task {name!r}; known: {', '.join(task_names()) or 'none'}. A task of your own: "
+                      f"install it with an entry point in group {ENTRY_POINT_GROUP!r}, or name it as "
+                      f"package.module:Class")
+
+
+def task_factory(name: str, portable: bool = False) -> TaskFactory:
+    """The factory behind a task name: an import path ``package.module:Class``, a task
+    registered in this process, or an installed entry point (in that order). ``portable``: only
+    what a fresh process finds as well (import paths and entry points, not registrations)."""
+    if ":" in name:
+        return _import_path(name)
+    if not portable and name in _REGISTRY:
+        return _REGISTRY[name]
+    ep = _entry_points().get(name)
+    if ep is not None:
+        try:
+            return ep.load()
+        except Exception as e:  # a broken plug-in must say which
+            raise ValueError(f"task {name!r}: its entry point {ep.value!r} failed to load: {e}") from None
+    if portable and name in _REGISTRY:
+        raise ValueError(f"task {name!r} is registered in this process only (register_task), so worker processes "
+                         f"cannot build it: install it with an entry point in group {ENTRY_POINT_GROUP!r}, name it "
+                         f"as package.module:Class, or run the workers in this process (backend inline)")
+    raise _unknown(name)
 
 
 def make_task(name: str, **kwargs: Any) -> DesignTask:
-    """Build a registered task; unknown names and bad arguments raise ``ValueError``."""
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown task {name!r}; choose one of: {', '.join(task_names())}")
+    """Build a task by name (see :func:`task_factory`); unknown names and bad arguments raise
+    ``ValueError`` with a message that says what to change."""
+    return _build(task_factory(name), name, kwargs)
+
+
+def _build(factory: TaskFactory, name: str, kwargs: dict[str, Any]) -> DesignTask:
     try:
-        return _REGISTRY[name](**kwargs)
+        task = factory(**kwargs)
     except TypeError as err:
         raise ValueError(f"bad arguments for task {name!r}: {err}") from err
+    if not isinstance(task, DesignTask):
+        raise ValueError(f"task {name!r} built a {type(task).__name__}, not an edison DesignTask")
+    return task
+
+
+def _signature(task: DesignTask) -> dict[str, Any]:
+    """The task's plain settings (numbers, strings, tuples of them), to compare two builds."""
+    plain = (int, float, str, bool, type(None))
+    out = {}
+    for k, v in vars(task).items():
+        if isinstance(v, plain) or (isinstance(v, tuple) and len(v) <= 64 and all(isinstance(x, plain) for x in v)):
+            out[k] = v
+    return out
+
+
+def check_portable(name: str, kwargs: dict[str, Any], task: DesignTask | None = None) -> None:
+    """Raise ``ValueError`` unless a fresh worker process builds the same task from
+    ``(name, kwargs)`` as the driver has (``task``: the object the run was given)."""
+    built = _build(task_factory(name, portable=True), name, kwargs)
+    if task is None:
+        return
+    if type(built) is not type(task):
+        raise ValueError(f"the run was given a {type(task).__name__} task, but worker processes would build a "
+                         f"{type(built).__name__} from task {name!r}: give the task's own name or import path")
+    mine, theirs = _signature(task), _signature(built)
+    diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+    if diff:
+        shown = ", ".join(f"{k}={mine.get(k)!r} here, {theirs.get(k)!r} there" for k in diff[:4])
+        raise ValueError(f"worker processes would build task {name!r} with other settings ({shown}): pass the task's "
+                         f"arguments in the config's task_args, not only to its constructor")

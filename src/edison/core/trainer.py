@@ -42,8 +42,9 @@ from edison.core.checkpoint import (
 from edison.core.evaluate import Evaluator, RankedDesign
 from edison.core.ppo import PPOSettings, StageBatch, gae, ppo_update
 from edison.core.rollout import RolloutBatch, batch_stats
-from edison.core.task import DesignTask, make_task
-from edison.core.workers import BACKENDS, Sampler, Snapshot, make_sampler, make_scheduler, merge_shards, shard_sizes
+from edison.core.task import DesignTask, check_portable, make_task
+from edison.core.workers import (BACKENDS, Sampler, Snapshot, make_sampler, make_scheduler, merge_shards, shard_sizes,
+                                  workers_in_process)
 
 PPO_STATS = ["policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac", "explained_variance", "grad_norm"]
 #: Columns whose values depend on the machine's speed; everything else is reproducible by seed.
@@ -85,6 +86,12 @@ class Trainer:
                 raise ConfigError(str(e)) from None
         self.task = task
         cfg = self.cfg
+        if not workers_in_process(backend, cfg.workers):
+            # Worker processes build the task afresh from its name and arguments: the same task, or an error.
+            try:
+                check_portable(cfg.task, cfg.task_args, task)
+            except ValueError as e:
+                raise ConfigError(str(e)) from None
         torch.set_num_threads(cfg.torch_threads)
         self.policy = task.make_policy(cfg.hidden, cfg.seed)
         self.optimizer = torch.optim.Adam(
@@ -186,8 +193,7 @@ class Trainer:
         trajectory in the buffer and the bandits (worker after worker, in trajectory order)."""
         cfg = self.cfg
         if self.sampler is None:
-            self.sampler = make_sampler(cfg.to_json(), cfg.workers, self.backend,
-                                        task=self.task if self.backend in ("local", "inline") else None,
+            self.sampler = make_sampler(cfg.to_json(), cfg.workers, self.backend, task=self.task,
                                         ray_address=self.ray_address)
         restarts = self.sampler.restarts
         snap = Snapshot(self.iteration, self.policy.state_dict(), self.buffer.state_dict(self.task.design_to_json),

@@ -95,9 +95,7 @@ class RolloutWorker:
 
         self.cfg = Config.from_json(config_json)
         self.index = index
-        if task is None:
-            import edison.tasks  # noqa: F401  (registers the built-in tasks in a fresh process)
-
+        if task is None:  # a fresh process: found by import path or entry point, as check_portable ensured
             task = make_task(self.cfg.task, **self.cfg.task_args)
         self.task = task
         self.policy = self.task.make_policy(self.cfg.hidden, self.cfg.seed)
@@ -329,17 +327,20 @@ class ProcessSampler(Sampler):
         self._conns = [None] * self.workers
 
 
+def workers_in_process(backend: str, workers: int) -> bool:
+    """Whether a backend runs every worker in this process (so it can use the run's task object)."""
+    return backend == "inline" or (backend == "local" and workers == 1)
+
+
 def make_sampler(config_json: dict[str, Any], workers: int, backend: str = "local", task: DesignTask | None = None,
                  ray_address: str | None = None) -> Sampler:
     """The sampler of a run: ``local`` with one worker runs in this process, with more in worker
     processes; ``inline`` runs every worker in this process, one after another (the same shards,
     for debugging); ``ray`` runs the workers as Ray actors (``ray_address`` of a running cluster,
     or a local one started for the run)."""
-    if backend == "inline":
+    if workers_in_process(backend, workers):
         return InlineSampler(config_json, workers, task)
     if backend == "local":
-        if workers == 1:
-            return InlineSampler(config_json, 1, task)
         return ProcessSampler(config_json, workers)
     if backend == "ray":
         from edison.distributed import RaySampler
