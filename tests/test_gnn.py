@@ -296,7 +296,7 @@ def test_init_is_seeded_and_leaves_global_rng_alone():
     assert torch.allclose(a.log_std["attribute"], torch.full((5,), -2.3))
     head = a.actors["control"].head
     assert torch.equal(head.biases[-1], torch.zeros_like(head.biases[-1]))
-    assert head.weights[-1].abs().max() < 0.1 / np.sqrt(128) + 1e-6  # default bound scaled by 0.1
+    assert head.weights[-1].abs().max() < 0.1 / np.sqrt(128 * 1) + 1e-6  # kaiming bound, fan-in out x in, scaled by 0.1
 
 
 def test_running_norm_merges_batches_exactly():

@@ -135,8 +135,13 @@ class RunningNorm(nn.Module):
 
 class SlotMLP(nn.Module):
     """A tanh MLP with one set of weights per slot (body identity): node ``i`` is transformed by
-    the weights of ``slot[i]``. Every slot is initialised like an independent ``nn.Linear`` stack;
-    the output layer is scaled by ``out_scale`` and has zero bias.
+    the weights of ``slot[i]``; the output layer is scaled by ``out_scale`` and has zero bias.
+
+    Initialisation (Transform2Act's joint-specialised layers): each layer's weights are one
+    ``[num_slots, out, in]`` tensor drawn with ``kaiming_uniform_(a=√5)``, whose fan-in for a 3-D
+    tensor is ``out × in``, so weights and biases are ``U(±1/√(out·in))``: √out times narrower than
+    an ``nn.Linear`` of the same shape. They are stored transposed, ``[num_slots, in, out]``, for
+    ``h @ w``.
 
     Nodes are sorted by slot once; each slot present then runs its contiguous block through its
     own layers (a loop over slots, never over graphs).
@@ -149,10 +154,12 @@ class SlotMLP(nn.Module):
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for i in range(len(sizes) - 1):
-            fan_in, fan_out = sizes[i], sizes[i + 1]
-            bound = 1.0 / math.sqrt(fan_in)  # nn.Linear's default initialisation, per slot
-            w = torch.empty(num_slots, fan_in, fan_out).uniform_(-bound, bound)
-            b = torch.empty(num_slots, fan_out).uniform_(-bound, bound)
+            d_in, d_out = sizes[i], sizes[i + 1]
+            w = torch.empty(num_slots, d_out, d_in)
+            nn.init.kaiming_uniform_(w, a=math.sqrt(5))  # bound 1/sqrt(fan_in), fan_in = d_out * d_in
+            bound = 1.0 / math.sqrt(d_out * d_in)
+            b = torch.empty(num_slots, d_out).uniform_(-bound, bound)
+            w = w.transpose(1, 2).contiguous()
             if i == len(sizes) - 2:
                 w.mul_(out_scale)
                 b.zero_()
