@@ -456,12 +456,13 @@ def test_malformed_graphs_are_rejected(policy):
 
 
 def test_graph_stack_equals_torch_geometric_graphconv(policy):
-    """The fused neighbour sum computes what the GraphConv modules compute, values and gradients."""
+    """The fused neighbour sum, with the input Linear folded into the first layer's matmul,
+    computes what the Linear and the GraphConv modules compute, values and gradients."""
     obs = random_obs(np.random.default_rng(5), "control", [1, 3, 8, 5, 2])
     g = build_graph(obs)
-    stack = policy.critic.gnn
-    x = torch.randn(g.valid.numel(), stack.convs[0].in_channels, generator=torch.Generator().manual_seed(0))
-    assert_same_values_and_grads(stack, stack(x, g.edge_index), stack.forward_pyg(x, g.edge_index))
+    for stack in (policy.critic.gnn, policy.actors["control"].gnn, policy.actors["skeleton"].gnn):
+        x = torch.randn(g.valid.numel(), stack.pre.in_features, generator=torch.Generator().manual_seed(0))
+        assert_same_values_and_grads(stack, stack(x, g.edge_index), stack.forward_pyg(x, g.edge_index))
 
 
 def assert_same_values_and_grads(module, out, ref):
@@ -488,11 +489,16 @@ def test_graph_stack_at_some_nodes_equals_all_nodes_then_rows(policy, partial_al
     obs = random_obs(np.random.default_rng(6), "control", [1, 3, 8, 5, 2])
     g = build_graph(obs)
     stack = policy.actors["control"].gnn
-    x = torch.randn(g.valid.numel(), stack.convs[0].in_channels, generator=torch.Generator().manual_seed(1))
+    x = torch.randn(g.valid.numel(), stack.pre.in_features, generator=torch.Generator().manual_seed(1))
     for at in (g.root, torch.tensor([4, 0, 17, 9, 10]), torch.arange(g.valid.numel()), torch.tensor([], dtype=torch.long)):
         part = stack(x, g.edge_index, at=at)
         assert part.shape == (at.numel(), stack.dim)
         assert_same_values_and_grads(stack, part, stack(x, g.edge_index)[at])
+    one = GraphStack(7, 16, 1)  # a single layer: the input Linear runs before the partial layer
+    torch.nn.init.normal_(one.convs[0].lin_rel.bias)
+    x = torch.randn(g.valid.numel(), 7, generator=torch.Generator().manual_seed(2))
+    for at in (g.root, torch.tensor([4, 0, 17, 9, 10])):
+        assert_same_values_and_grads(one, one(x, g.edge_index, at=at), one.forward_pyg(x, g.edge_index)[at])
 
 
 def test_counted_only_evaluation_equals_the_full_forward(policy, partial_always):

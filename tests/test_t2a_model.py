@@ -80,3 +80,52 @@ def test_policy_heads_use_the_index_linear_init():
         w = actor.head.weights[1]  # the hidden 128 -> 128 layer
         assert w.abs().max() <= t2a_index_linear_bound(128, 128) * (1 + 1e-6)
         assert w.abs().max() >= 0.98 * t2a_index_linear_bound(128, 128)
+
+
+# -- 8. input layers ---------------------------------------------------------------------------------------
+# design_opt/models/gnn.py:18  self.in_fc = nn.Linear(in_dim, hdims[0])
+# design_opt/models/gnn.py:57  x = self.in_fc(x)  (no activation), then per layer (:63-64)
+#                              x = gconv(x, edge_index); x = relu(x)  (act defaults to relu, :21-23)
+# design_opt/models/transform2act_policy.py:144-147 (execution; skeleton/attribute alike):
+#                              norm -> GNNSimple -> JSMLP  (no skel/attr/control_pre_mlp in hopper.yml)
+# design_opt/models/transform2act_critic.py:69-75: norm -> GNNSimple (value_specs.gnn_specs) -> MLP -> head
+T2A_GNN_LAYERS = 3  # hopper.yml:11 hdims [64, 64, 64]
+
+
+def _t2a_gnn_simple(stack, x, edge_index):
+    """Transform2Act's GNNSimple order, with edison's modules: in_fc, then (GraphConv, relu)."""
+    x = torch.nn.functional.linear(x, stack.pre.weight, stack.pre.bias)
+    for conv in stack.convs:
+        x = torch.relu(conv(x, edge_index))
+    return x
+
+
+def test_input_linear_without_activation_in_actors_and_critic():
+    from edison.models.gnn import SlotGroups, build_graph
+    from test_gnn import random_obs, tensors
+
+    pol = GraphPolicy(NODE_DIMS, 8, seed=1)
+    rng = np.random.default_rng(0)
+    for stage in NODE_DIMS:
+        pol.update_normalizers(stage, random_obs(rng, stage, rng.integers(1, 9, size=20)))
+    for stage, width in NODE_DIMS.items():
+        actor = pol.actors[stage]
+        assert isinstance(actor.gnn.pre, torch.nn.Linear)
+        assert (actor.gnn.pre.in_features, actor.gnn.pre.out_features) == (width, T2A_GNN_DIM)
+        assert len(actor.gnn.convs) == T2A_GNN_LAYERS
+        obs = random_obs(rng, stage, [1, 4, 8, 3])
+        if stage == "skeleton":
+            obs["action_mask"][:] = True  # raw logits
+        g = build_graph(obs)
+        x = torch.as_tensor(obs["nodes"]).reshape(-1, width)[g.valid]
+        with torch.no_grad():
+            heads = pol.heads(stage, tensors(obs))
+            h = _t2a_gnn_simple(actor.gnn, actor.norm(x), g.edge_index)
+            want = actor.head(h, SlotGroups.of(g.slot))
+            got = heads["logits" if stage == "skeleton" else "mean"].reshape(g.num_graphs * g.width, -1)[g.valid]
+            torch.testing.assert_close(got, want.reshape(got.shape), rtol=1e-5, atol=1e-6)
+            c = pol.critic
+            assert (c.gnn.pre.in_features, c.gnn.pre.out_features) == (NODE_DIMS["control"] + 3, T2A_GNN_DIM)
+            xc = pol._critic_input(tensors(obs), g, x)
+            value = c.mlp(_t2a_gnn_simple(c.gnn, c.norm(xc), g.edge_index)[g.root]).squeeze(-1)
+            torch.testing.assert_close(heads["value"], value, rtol=1e-5, atol=1e-6)

@@ -21,13 +21,14 @@ Per stage:
 The log-probability of an action is the sum of its counted per-node (per-entry) terms, and so is
 the entropy.
 
-Network (per stage, no shared weights): running normalisation of the node features (clip ±5),
-``Linear(F, 64)`` + tanh, three ``GraphConv(64, 64, aggr="add")`` + ReLU over the parent↔child
-edges, then a joint-specialised tanh MLP (one weight set per ``slot``) whose output layer is scaled
-by 0.1 with zero bias. Gaussian stages have a learned state-independent log-std per action entry
-(control 0, attribute -2.3). The critic normalises the node features padded to the widest stage
-plus the stage one-hot, runs three ``GraphConv`` layers of 64 and a ``[512, 256]`` tanh MLP on the
-root node's embedding.
+Network (per stage, no shared weights), Transform2Act's: running normalisation of the node
+features (clip ±5), ``Linear(F, 64)`` without activation, three ``GraphConv(64, 64, aggr="add")``
++ ReLU over the parent↔child edges, then a joint-specialised tanh MLP (one weight set per
+``slot``) whose output layer is scaled by 0.1 with zero bias. Gaussian stages have a learned
+state-independent log-std per action entry (control 0, attribute -2.3). The critic normalises
+the node features in the control stage's column layout (see :meth:`GraphPolicy._critic_input`)
+plus the stage one-hot, runs the same ``Linear`` + three ``GraphConv`` layers of 64 and a
+``[512, 256]`` tanh MLP on the root node's embedding.
 
 Batching: the valid nodes of all graphs of a batch form one disjoint-union graph, processed by a
 single forward pass; per-graph sums (log-probabilities, entropies) are segment sums over it.
@@ -208,16 +209,19 @@ class SlotGroups(NamedTuple):
 
 
 class GraphStack(nn.Module):
-    """``layers`` × (GraphConv(aggr="add") → ReLU).
+    """``Linear(in_dim, dim)`` without activation, then ``layers`` × (GraphConv(aggr="add") → ReLU):
+    Transform2Act's ``GNNSimple`` (its ``in_fc``, then the convolutions).
 
-    The layers are torch_geometric ``GraphConv`` modules and hold the weights. :meth:`forward`
-    computes exactly what ``conv(x, edge_index)`` computes, ``lin_rel(sum of the neighbours'
-    features) + lin_root(x)``, without the generic message-passing machinery, which costs more
-    than the arithmetic on graphs this small (``tests/test_gnn.py`` checks both agree):
-    both linear maps run as one matmul, and the neighbour sum is then one ``index_add_`` of the
-    transformed features over the edges (the sum and the linear map commute). Where only some
-    nodes' outputs are read (``at``, e.g. the roots), the last layer is computed for those alone.
-    :meth:`forward_pyg` runs the modules themselves.
+    The layers are an ``nn.Linear`` (``pre``) and torch_geometric ``GraphConv`` modules, which
+    hold the weights. :meth:`forward` computes exactly what ``conv(x, edge_index)`` computes on
+    ``pre(x)``, ``lin_rel(sum of the neighbours' features) + lin_root(x)``, without the generic
+    message-passing machinery, which costs more than the arithmetic on graphs this small
+    (``tests/test_gnn.py`` checks both agree): both linear maps run as one matmul, and the
+    neighbour sum is then one ``index_add_`` of the transformed features over the edges (the sum
+    and the linear map commute). As ``pre`` has no activation, it is folded into the first layer's
+    matmul (``[W_rel; W_root] · W_pre`` is ``[2 dim, in_dim]``, and ``in_dim`` is smaller than
+    ``dim``). Where only some nodes' outputs are read (``at``, e.g. the roots), the last layer is
+    computed for those alone. :meth:`forward_pyg` runs the modules themselves.
     """
 
     #: Below this many nodes, computing every node and reading rows ``at`` costs fewer operations
@@ -226,16 +230,19 @@ class GraphStack(nn.Module):
 
     def __init__(self, in_dim: int, dim: int, layers: int):
         super().__init__()
+        if layers < 1:
+            raise ValueError(f"a graph stack needs at least one GraphConv layer, got {layers}")
         self.dim = dim
-        self.convs = nn.ModuleList(
-            [GraphConv(in_dim if i == 0 else dim, dim, aggr="add") for i in range(layers)]
-        )
+        self.pre = nn.Linear(in_dim, dim)
+        self.convs = nn.ModuleList([GraphConv(dim, dim, aggr="add") for _ in range(layers)])
 
     def forward(self, x: torch.Tensor, edge_index: torch.Tensor, at: torch.Tensor | None = None) -> torch.Tensor:
         """Node features ``[M, dim]``, or only the rows of nodes ``at`` (``[len(at), dim]``)."""
         src, dst = edge_index[0], edge_index[1]
         d = self.dim
         partial = len(self.convs) - 1 if at is not None and x.shape[0] >= self.partial_min_nodes else -1
+        if partial == 0:  # a single layer, computed at `at` alone: apply the input map first
+            x = self.pre(x)
         for i, conv in enumerate(self.convs):
             rel, root = conv.lin_rel, conv.lin_root
             if i == partial:
@@ -246,32 +253,37 @@ class GraphStack(nn.Module):
                 agg = x.new_zeros(at.numel(), x.shape[1]).index_add_(0, pos[dst[e]], x.index_select(0, src[e]))
                 w = torch.cat([rel.weight, root.weight], 1)  # [d, 2 in]
                 return torch.relu(torch.addmm(rel.bias, torch.cat([agg, x[at]], 1), w.t()))
-            y_rel, y_root = (x @ torch.cat([rel.weight, root.weight]).t()).split(d, 1)
+            w = torch.cat([rel.weight, root.weight])  # [2d, in]
+            if i == 0:  # pre folded in: [W_rel; W_root] (W_pre x + b_pre)
+                y = torch.addmm(w @ self.pre.bias, x, (w @ self.pre.weight).t())
+            else:
+                y = x @ w.t()
+            y_rel, y_root = y.split(d, 1)
             x = torch.relu((y_root + rel.bias).index_add_(0, dst, y_rel.index_select(0, src)))
         return x if at is None else x[at]
 
     def forward_pyg(self, x: torch.Tensor, edge_index: torch.Tensor) -> torch.Tensor:
+        x = self.pre(x)
         for conv in self.convs:
             x = torch.relu(conv(x, edge_index))
         return x
 
 
 class StageActor(nn.Module):
-    """One stage's actor: norm → Linear + tanh → GraphConv stack → joint-specialised MLP."""
+    """One stage's actor: norm → Linear → GraphConv stack → joint-specialised MLP."""
 
     def __init__(self, in_dim: int, out_dim: int, num_slots: int, hidden: Sequence[int], gnn_dim: int,
                  gnn_layers: int):
         super().__init__()
         self.norm = RunningNorm(in_dim)
-        self.pre = nn.Linear(in_dim, gnn_dim)
-        self.gnn = GraphStack(gnn_dim, gnn_dim, gnn_layers)
+        self.gnn = GraphStack(in_dim, gnn_dim, gnn_layers)
         self.head = SlotMLP(gnn_dim, hidden, out_dim, num_slots, out_scale=0.1)
 
     def forward(self, x: torch.Tensor, edge_index: torch.Tensor, slot: torch.Tensor,
                 rows: torch.Tensor | None = None) -> torch.Tensor:
         """Per-node outputs ``[M, out]``; given ``rows``, computed for those nodes only (the last
         GraphConv layer and the head), the other rows being zeros."""
-        h = tanh(self.pre(self.norm(x)))
+        h = self.norm(x)
         if rows is None:
             return self.head(self.gnn(h, edge_index), SlotGroups.of(slot))
         out = self.head(self.gnn(h, edge_index, at=rows), SlotGroups.of(slot[rows]))
@@ -279,7 +291,7 @@ class StageActor(nn.Module):
 
 
 class GraphCritic(nn.Module):
-    """norm → GraphConv stack → tanh MLP on the root nodes → value."""
+    """norm → Linear → GraphConv stack → tanh MLP on the root nodes → value."""
 
     def __init__(self, in_dim: int, gnn_dim: int, gnn_layers: int, hidden: Sequence[int]):
         super().__init__()
