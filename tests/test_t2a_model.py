@@ -129,3 +129,70 @@ def test_input_linear_without_activation_in_actors_and_critic():
             xc = pol._critic_input(tensors(obs), g, x)
             value = c.mlp(_t2a_gnn_simple(c.gnn, c.norm(xc), g.edge_index)[g.root]).squeeze(-1)
             torch.testing.assert_close(heads["value"], value, rtol=1e-5, atol=1e-6)
+
+
+# -- 5. the critic's column layout at every stage --------------------------------------------------------
+# design_opt/envs/hopper.py:263  obs = concatenate([attr_fixed_obs, sim_obs, design_obs]) at every stage
+# design_opt/cfg/hopper.yml:75 + hopper.py:223  attr_fixed = depth one-hot of max_body_depth = 4 (hopper.yml:77)
+# design_opt/envs/hopper.py:202,206  sim: root [angle, height, 3 qvel], others [q, 0, qdot, 0, 0] -> 5
+# design_opt/cfg/hopper.yml:83-103  design: offset (xz, 2), size, ext_start, gear -> 5
+# design_opt/envs/hopper.py:315,300  design steps run at qpos0 with zero velocity: 2-D sim features are 0
+# design_opt/models/transform2act_agent.py:105  state_dim = attr_fixed + sim + design
+# design_opt/models/transform2act_critic.py:17,60-64  + one-hot stage flag (3) appended last
+# design_opt/models/transform2act_policy.py:170,194  design actors read obs[:, :attr_fixed] + obs[:, -design:]
+T2A_ATTR_FIXED = 4
+T2A_SIM_2D = 5
+T2A_DESIGN = 5
+T2A_FLAG = 3
+
+
+def test_critic_columns_keep_one_layout_at_every_stage():
+    from edison.models.gnn import build_graph, _gather_nodes
+    from edison.tasks.robots import body as rb
+    from edison.tasks.robots.task import Locomotion2DTask
+
+    task = Locomotion2DTask()
+    pol = task.make_policy(task_hidden(task), 0)
+    r = rb.seed_robot("locomotion2d")
+    for _ in range(2):
+        r = rb.apply_skeleton(r, rb.skeleton_mask(r)[:, rb.ADD].astype(np.int64))
+    r = rb.apply_attributes(r, np.random.default_rng(0).normal(0, 0.5, (r.n_bodies, 5)))
+    env = task.make_control_env(1)
+    env.reset(np.arange(1), [r], [0])
+    control = env.observe(np.arange(1))
+    width = T2A_ATTR_FIXED + T2A_SIM_2D + T2A_DESIGN
+    assert pol.critic_node_dim == width and control["nodes"].shape[-1] == width
+    depth = slice(0, T2A_ATTR_FIXED)
+    sim = slice(T2A_ATTR_FIXED, T2A_ATTR_FIXED + T2A_SIM_2D)
+    design = slice(T2A_ATTR_FIXED + T2A_SIM_2D, width)
+    flag = slice(width, width + T2A_FLAG)
+    ctrl_in = None
+    for step, stage in [(0, "skeleton"), (task.skeleton_steps, "attribute"), (None, "control")]:
+        obs = control if step is None else task.design_observe([r], step)
+        t = {k: torch.as_tensor(v) for k, v in obs.items()}
+        g = build_graph(t)
+        x = _gather_nodes(t["nodes"], g).float()
+        c = pol._critic_input(t, g, x).numpy()
+        assert c.shape == (r.n_bodies, width + T2A_FLAG)
+        if stage == "control":
+            ctrl_in = c
+            np.testing.assert_array_equal(c[:, :width], control["nodes"][0, : r.n_bodies])
+        else:  # the design actor's input is [depth, design]; the critic's puts them in place
+            np.testing.assert_array_equal(c[:, depth], x[:, :T2A_ATTR_FIXED].numpy())
+            np.testing.assert_array_equal(c[:, sim], 0.0)
+            np.testing.assert_array_equal(c[:, design], x[:, T2A_ATTR_FIXED:].numpy())
+        np.testing.assert_array_equal(c[:, flag], np.tile(np.eye(3)[["skeleton", "attribute", "control"].index(stage)],
+                                                          (r.n_bodies, 1)))
+        if stage == "attribute":  # the same robot: depth and design columns agree with control's
+            design_in = c
+    np.testing.assert_array_equal(design_in[:, depth], ctrl_in[:, depth])
+    np.testing.assert_allclose(design_in[:, design], ctrl_in[:, design], rtol=0, atol=1e-6)
+    # the running statistics of the design columns see design values only
+    pol.update_normalizers("attribute", task.design_observe([r] * 3, task.skeleton_steps))
+    mean = pol.critic.norm.mean.numpy()
+    np.testing.assert_array_equal(mean[sim], 0.0)
+    np.testing.assert_allclose(mean[design], design_in[:, design].mean(0), rtol=0, atol=1e-6)
+
+
+def task_hidden(task):
+    return task.train_defaults.get("hidden", [128, 128])

@@ -376,12 +376,19 @@ class GraphPolicy(nn.Module):
     ``node_dims`` maps each stage present (a subset of ``"skeleton"``, ``"attribute"``,
     ``"control"``) to its node-feature width; ``max_nodes`` bounds the slots (body identities);
     ``hidden`` are the joint-specialised MLP's hidden widths (default ``(128, 128)``).
+
+    Column layout (Transform2Act's, one for every stage): a stage narrower than the widest is
+    taken to hold the widest stage's first ``leading_features`` columns and its last ones (the
+    robots' design stages: the depth one-hot (4) and the 5 design values of the control layout
+    ``[depth, simulation, design]``). The critic reads every stage in the widest layout, with
+    zeros in the columns the stage lacks (the simulation features of a design step), so a column
+    of its input and of its running normalisation always holds the same feature.
     """
 
     def __init__(self, node_dims: Mapping[str, int], max_nodes: int, seed: int = 0,
                  hidden: Sequence[int] | None = None, *, gnn_dim: int = 64, gnn_layers: int = 3,
                  critic_hidden: Sequence[int] = (512, 256), control_log_std: float = 0.0,
-                 attribute_log_std: float = -2.3):
+                 attribute_log_std: float = -2.3, leading_features: int = 4):
         super().__init__()
         unknown = set(node_dims) - set(STAGES)
         if unknown or not node_dims:
@@ -392,6 +399,11 @@ class GraphPolicy(nn.Module):
         self.max_nodes = int(max_nodes)
         self.hidden = tuple(hidden) if hidden is not None else (128, 128)
         self.critic_node_dim = max(self.node_dims.values())
+        self.leading_features = int(leading_features)
+        narrow = {s: d for s, d in self.node_dims.items() if d < self.critic_node_dim}
+        if narrow and not 0 <= self.leading_features <= min(narrow.values()):
+            raise ValueError(f"leading_features must lie in [0, {min(narrow.values())}] (the narrowest "
+                             f"stage's width), got {leading_features}")
         gen_state = torch.random.get_rng_state()
         torch.manual_seed(seed)  # initialisation from the run's seed, global state restored below
         try:
@@ -423,9 +435,17 @@ class GraphPolicy(nn.Module):
         return x
 
     def _critic_input(self, obs: Mapping[str, Any], g: Graph, x: torch.Tensor) -> torch.Tensor:
-        x = nn.functional.pad(x, (0, self.critic_node_dim - x.shape[-1]))
-        stage = torch.as_tensor(obs["stage"]).float()[g.batch]
-        return torch.cat([x, stage], dim=-1)
+        """``[M, critic_node_dim + 3]``: the node features in the widest stage's layout (a narrower
+        stage's leading columns first, its other columns last, zeros between) and the stage
+        one-hot."""
+        m, f = x.shape
+        c = self.critic_node_dim
+        out = x.new_zeros(m, c + len(STAGES))
+        k = self.leading_features if f < c else f
+        out[:, :k] = x[:, :k]
+        out[:, c - (f - k) : c] = x[:, k:]
+        out[:, c:] = torch.as_tensor(obs["stage"]).to(x.dtype)[g.batch]
+        return out
 
     def _forward(self, stage: str, obs: Mapping[str, Any], actor: bool = True, counted_only: bool = False,
                  critic: bool = True):

@@ -183,7 +183,8 @@ class RobotTask(DesignTask):
     def make_policy(self, hidden: Sequence[int], seed: int):
         from edison.models.gnn import GraphPolicy
 
-        return GraphPolicy(node_dims=dict(self.node_dims), max_nodes=self.max_nodes, seed=seed)
+        return GraphPolicy(node_dims=dict(self.node_dims), max_nodes=self.max_nodes, seed=seed,
+                           leading_features=DEPTH_FEATURES)
 
     # -- files and pictures --------------------------------------------------------------------------
     def design_to_json(self, design: rb.Robot) -> dict:
