@@ -424,9 +424,10 @@ def test_model_cache_is_lru():
 
 
 # -- the task -----------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("mask_skeleton", [False, True])
 @pytest.mark.parametrize("name", NAMES)
-def test_design_round_trip(name):
-    task = RobotTask(name)
+def test_design_round_trip(name, mask_skeleton):
+    task = RobotTask(name, mask_skeleton=mask_skeleton)
     N = task.max_nodes
     assert task.design_steps == 10
     assert [task.design_stage(t) for t in range(10)] == ["skeleton"] * 5 + ["attribute"] * 5
@@ -450,13 +451,19 @@ def test_design_round_trip(name):
             actions = np.zeros((3, N), dtype=np.int64)
             for b, r in enumerate(designs):
                 n = r.n_bodies
-                np.testing.assert_array_equal(m[b, :n], rb.skeleton_mask(r))
+                # unmasked by default (the reference's rule), where forbidden moves are no-ops
+                np.testing.assert_array_equal(m[b, :n], rb.skeleton_mask(r) if mask_skeleton else True)
                 assert (m[b, n:] == [True, False, False]).all()
                 for i in range(n):
                     actions[b, i] = rng.choice(np.flatnonzero(m[b, i]))
                 actions[b, n:] = 2  # padding: ignored
             new = task.design_apply(designs, t, actions)
-            want = [rb.apply_skeleton(r, actions[b, : r.n_bodies]) for b, r in enumerate(designs)]
+            allowed = [np.take_along_axis(rb.skeleton_mask(r), actions[b, : r.n_bodies, None], 1)[:, 0]
+                       for b, r in enumerate(designs)]
+            if mask_skeleton:
+                assert all(a.all() for a in allowed)
+            want = [rb.apply_skeleton(r, np.where(allowed[b], actions[b, : r.n_bodies], rb.NOOP))
+                    for b, r in enumerate(designs)]
         else:
             assert "action_mask" not in obs
             m = obs["attr_mask"]

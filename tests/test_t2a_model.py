@@ -196,3 +196,106 @@ def test_critic_columns_keep_one_layout_at_every_stage():
 
 def task_hidden(task):
     return task.train_defaults.get("hidden", [128, 128])
+
+
+# -- 6. skeleton actions: an unmasked categorical, forbidden choices are no-ops --------------------------
+# design_opt/envs/hopper.py:38  skel_num_action = 3 (enable_remove defaults to True, utils/config.py:67)
+# design_opt/envs/hopper.py:43-47  allow_add_body: depth >= min_body_depth and depth < max_body_depth - 1
+#                                  and len(child) < max_nchild
+# design_opt/envs/hopper.py:49-55  allow_remove_body: depth >= min_body_depth + 1 and no child
+# design_opt/envs/hopper.py:59-63  apply_skel_action: `if a == 1 and allow_add_body` / `if a == 2 and
+#                                  allow_remove_body`: a forbidden choice does nothing
+# design_opt/utils/config.py:66  min_body_depth 1;  cfg/*.yml  max_body_depth 4
+# design_opt/envs/hopper.py:47  max_nchild defaults to 3;  design_opt/cfg/ant.yml:80-81  max_nchild 2
+# design_opt/models/transform2act_policy.py:207  skel_dist = Categorical(logits=skel_logits) (no mask),
+#                                  skel_uniform_prob 0 (:30)
+T2A_MIN_BODY_DEPTH = 1
+T2A_MAX_BODY_DEPTH = 4
+T2A_MAX_NCHILD = {"swimmer": 3, "locomotion2d": 3, "gapcrosser": 3, "locomotion3d": 2}
+T2A_SKEL_ACTIONS = 3
+ROBOTS = ["swimmer", "locomotion2d", "locomotion3d", "gapcrosser"]
+
+
+def t2a_allowed(robot, name):
+    """``[n, 3]``: Transform2Act's allow_add_body / allow_remove_body for each body (no-op always)."""
+    out = np.zeros((robot.n_bodies, T2A_SKEL_ACTIONS), bool)
+    out[:, 0] = True
+    for i, b in enumerate(robot.bodies):
+        kids = len(robot.children[i])
+        out[i, 1] = (b.depth >= T2A_MIN_BODY_DEPTH and b.depth < T2A_MAX_BODY_DEPTH - 1
+                     and kids < T2A_MAX_NCHILD[name])
+        out[i, 2] = b.depth >= T2A_MIN_BODY_DEPTH + 1 and kids == 0
+    return out
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_forbidden_skeleton_choices_are_no_ops(name):
+    from edison.tasks.robots import body as rb
+    from edison.tasks.robots.task import RobotTask
+
+    task = RobotTask(name)
+    assert task.mask_skeleton is False  # the default is the reference's
+    rng = np.random.default_rng(1)
+    designs = [task.null_design()] * 24
+    for t in range(task.skeleton_steps):
+        obs = task.design_observe(designs, t)
+        n = np.array([d.n_bodies for d in designs])
+        valid = obs["node_mask"]
+        assert obs["action_mask"][valid].all()  # every choice is open to every body
+        assert (obs["action_mask"][~valid] == [True, False, False]).all()
+        actions = rng.integers(0, T2A_SKEL_ACTIONS, size=valid.shape)
+        new = task.design_apply(designs, t, actions)
+        for b, d in enumerate(designs):
+            allowed = t2a_allowed(d, name)
+            a = actions[b, : n[b]]
+            np.testing.assert_array_equal(rb.skeleton_mask(d), allowed)
+            want = rb.apply_skeleton(d, np.where(allowed[np.arange(n[b]), a], a, 0))
+            assert new[b] == want
+        designs = new
+    # the masked version stays available
+    masked = RobotTask(name, mask_skeleton=True)
+    obs = masked.design_observe(designs, 0)
+    for b, d in enumerate(designs):
+        np.testing.assert_array_equal(obs["action_mask"][b, : d.n_bodies], t2a_allowed(d, name))
+
+
+def test_skeleton_log_prob_is_the_unmasked_categoricals():
+    from edison.tasks.robots.task import Locomotion2DTask
+
+    task = Locomotion2DTask()
+    pol = task.make_policy([128, 128], 0)
+    with torch.no_grad():  # spread the logits away from uniform
+        pol.actors["skeleton"].head.weights[-1].mul_(3000.0)
+    gen = torch.Generator().manual_seed(0)
+    designs = [task.null_design()] * 64
+    for t in range(3):
+        obs = task.design_observe(designs, t)
+        a, lp = pol.act("skeleton", obs, False, gen)
+        free = dict(obs, action_mask=np.ones_like(obs["action_mask"]))
+        with torch.no_grad():
+            logits = pol.heads("skeleton", {k: torch.as_tensor(v) for k, v in free.items()})["logits"]
+        m = obs["node_mask"]
+        per_node = torch.distributions.Categorical(logits=logits[torch.as_tensor(m)]).log_prob(torch.as_tensor(a[m]))
+        want = np.bincount(np.nonzero(m)[0], per_node.double().numpy(), minlength=len(designs))
+        np.testing.assert_allclose(lp, want, rtol=1e-5, atol=1e-5)
+        designs = task.design_apply(designs, t, a)
+
+
+def test_untrained_designs_grow_less_without_the_mask():
+    """Measured: the untrained skeleton policy (near-uniform logits) gives fewer bodies when forbidden
+    choices are no-ops (a third of each body's probability mass) than when they are masked out
+    (locomotion2d, 5 steps, 2000 designs x 3 seeds: 3.60 against 4.36 bodies)."""
+    from edison.tasks.robots.task import RobotTask
+
+    means = {}
+    for mask in (False, True):
+        task = RobotTask("locomotion2d", mask_skeleton=mask)
+        pol = task.make_policy([128, 128], 0)
+        gen = torch.Generator().manual_seed(0)
+        designs = [task.null_design()] * 600
+        for t in range(task.skeleton_steps):
+            a, _ = pol.act("skeleton", task.design_observe(designs, t), False, gen)
+            designs = task.design_apply(designs, t, a)
+        means[mask] = float(np.mean([d.n_bodies for d in designs]))
+    print(f"\n[untrained designs] locomotion2d mean bodies: unmasked {means[False]:.2f}, masked {means[True]:.2f}")
+    assert 3.3 < means[False] < 3.9 and 4.05 < means[True] < 4.65 and means[True] - means[False] > 0.4

@@ -52,7 +52,8 @@ Design moves
   (the root never adds); a body may be removed if it is a leaf at depth ``>= 2`` (the seed's
   depth-1 limbs stay). All bodies act at once on the robot as it was at the start of the step;
   bodies added in a step act from the next step on. A new child copies its parent's five
-  attributes and starts at the parent's bone end.
+  attributes and starts at the parent's bone end. A forbidden action raises, or (the robot
+  tasks' default, as in the reference) is a no-op.
 * Attributes (:func:`apply_attributes`), five continuous values per body, as described above.
 """
 
@@ -362,12 +363,18 @@ def _why_not(robot: Robot, i: int, action: int) -> str:
     return f"it is not a leaf ({c} children)"
 
 
-def apply_skeleton(robot: Robot, actions: Any) -> Robot:
+FORBIDDEN_SKELETON = ("raise", "noop")
+
+
+def apply_skeleton(robot: Robot, actions: Any, forbidden: str = "raise") -> Robot:
     """One skeleton step: ``actions[i]`` in {0, 1, 2} for body ``i``; returns the new robot.
 
     An action a body may not take (see :func:`skeleton_mask`) raises ``ValueError`` naming the
-    body and the action.
+    body and the action (``forbidden="raise"``), or does nothing (``forbidden="noop"``, the
+    reference's rule: its skeleton categorical is not masked and a forbidden choice is a no-op).
     """
+    if forbidden not in FORBIDDEN_SKELETON:
+        raise ValueError(f"forbidden must be one of {', '.join(FORBIDDEN_SKELETON)}; got {forbidden!r}")
     n = robot.n_bodies
     a = np.asarray(actions)
     if a.shape != (n,):
@@ -380,6 +387,9 @@ def apply_skeleton(robot: Robot, actions: Any) -> Robot:
     mask = skeleton_mask(robot)
     for i, x in enumerate(acts):
         if not mask[i, x]:
+            if forbidden == "noop":
+                acts[i] = NOOP
+                continue
             raise ValueError(f"body {i}: action {x} ({SKELETON_ACTIONS[x]}) is not allowed: {_why_not(robot, i, x)}")
     if all(x == NOOP for x in acts):
         return robot

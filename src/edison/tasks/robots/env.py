@@ -166,8 +166,13 @@ def design_graph(robot: Robot, max_nodes: int) -> DesignGraph:
     return DesignGraph(n, feats, mask, parent, slot)
 
 
-def graph_observation(robots: Sequence[Robot], max_nodes: int, stage: str) -> dict[str, np.ndarray]:
-    """Design-stage observations (``stage`` ``"skeleton"`` or ``"attribute"``) of a batch."""
+def graph_observation(robots: Sequence[Robot], max_nodes: int, stage: str,
+                      mask_skeleton: bool = False) -> dict[str, np.ndarray]:
+    """Design-stage observations (``stage`` ``"skeleton"`` or ``"attribute"``) of a batch.
+
+    ``action_mask`` (skeleton steps) allows every choice on every body unless ``mask_skeleton``,
+    then only the allowed ones (:func:`~edison.tasks.robots.body.skeleton_mask`); padding allows
+    only the no-op either way."""
     if stage not in ("skeleton", "attribute"):
         raise ValueError(f"design stage must be 'skeleton' or 'attribute', got {stage!r}")
     b = len(robots)
@@ -192,7 +197,7 @@ def graph_observation(robots: Sequence[Robot], max_nodes: int, stage: str) -> di
         parent[i] = g.parent
         slot[i] = g.slot
         if stage == "skeleton":
-            obs["action_mask"][i, :n] = skeleton_mask(r)
+            obs["action_mask"][i, :n] = skeleton_mask(r) if mask_skeleton else True
         else:
             obs["attr_mask"][i, :n] = attribute_mask(r)
     return obs

@@ -10,11 +10,12 @@ Design observations (``N = structural_max_bodies(spec)``, padding rows zero)
 ``nodes`` float32 ``[B, N, 9]`` (depth one-hot + the 5 stored design values), ``node_mask`` bool
 ``[B, N]``, ``parent`` int64 ``[B, N]`` (-1 for the root and padding), ``slot`` int64 ``[B, N]``
 (:func:`~edison.tasks.robots.body.body_slots`), ``stage`` float32 ``[B, 3]`` (one-hot skeleton,
-attribute, control), and ``action_mask`` bool ``[B, N, 3]`` (skeleton steps; padding allows only
-the no-op) or ``attr_mask`` bool ``[B, N, 5]`` (attribute steps; False on padding).
+attribute, control), and ``action_mask`` bool ``[B, N, 3]`` (skeleton steps: every choice on every
+body, or with ``mask_skeleton`` only the allowed ones; padding allows only the no-op) or ``attr_mask`` bool ``[B, N, 5]`` (attribute steps; False on padding).
 
 Design actions: skeleton int64 ``[B, N]``, attribute float ``[B, N, 5]``; entries of padding
-nodes (and of inert attributes) are ignored. The control stage is described in
+nodes (and of inert attributes) are ignored, and a skeleton move a body may not make is a no-op
+(whether or not the observation masks it). The control stage is described in
 :mod:`edison.tasks.robots.env`.
 
 Pictures: :meth:`RobotTask.render_design` renders the design with MuJoCo's offscreen renderer
@@ -73,7 +74,10 @@ class RobotTask(DesignTask):
     ``max_episode_steps`` (the control time limit), ``failure_penalty`` (the reward of the step
     on which a design fails to build or its simulation goes unstable; that step ends the
     episode), ``render`` (``"auto"``: MuJoCo's renderer, else the line drawing; ``"mujoco"``:
-    MuJoCo only, errors propagate; ``"lines"``: the line drawing only).
+    MuJoCo only, errors propagate; ``"lines"``: the line drawing only), ``mask_skeleton``
+    (``False``, the reference's rule: the skeleton policy's categorical is not masked, it may
+    choose a move a body may not make, and that move is a no-op; ``True``: forbidden moves are
+    masked out of the categorical, so they are never drawn).
     """
 
     def __init__(
@@ -84,6 +88,7 @@ class RobotTask(DesignTask):
         max_episode_steps: int = 1000,
         failure_penalty: float = 0.0,
         render: str = "auto",
+        mask_skeleton: bool = False,
     ):
         self.spec = s = get_spec(spec)
         self.name = s.name
@@ -102,6 +107,9 @@ class RobotTask(DesignTask):
         if render not in RENDER_MODES:
             raise ValueError(f"render must be one of {', '.join(RENDER_MODES)}; got {render!r}")
         self.render = render
+        if not isinstance(mask_skeleton, (bool, np.bool_)):
+            raise ValueError(f"mask_skeleton must be true or false; got {mask_skeleton!r}")
+        self.mask_skeleton = bool(mask_skeleton)
         self.max_nodes = rb.structural_max_bodies(s)
         self.sim_width = sim_width(s)
         self.node_dims = {
@@ -150,7 +158,7 @@ class RobotTask(DesignTask):
 
     def design_observe(self, designs: Sequence[rb.Robot], step: int) -> dict[str, np.ndarray]:
         robots = self._check(designs, step)
-        return graph_observation(robots, self.max_nodes, self.design_stage(step))
+        return graph_observation(robots, self.max_nodes, self.design_stage(step), self.mask_skeleton)
 
     def design_apply(self, designs: Sequence[rb.Robot], step: int, actions: Any) -> list[rb.Robot]:
         robots = self._check(designs, step)
@@ -161,7 +169,7 @@ class RobotTask(DesignTask):
                 raise ValueError(f"skeleton actions must have shape ({b}, {N}); got {a.shape}")
             if a.size and not np.issubdtype(a.dtype, np.integer):
                 raise ValueError(f"skeleton actions must be integers; got dtype {a.dtype}")
-            return [rb.apply_skeleton(r, a[i, : r.n_bodies]) for i, r in enumerate(robots)]
+            return [rb.apply_skeleton(r, a[i, : r.n_bodies], forbidden="noop") for i, r in enumerate(robots)]
         if a.shape != (b, N, N_ATTRS):
             raise ValueError(f"attribute actions must have shape ({b}, {N}, {N_ATTRS}); got {a.shape}")
         out = []
