@@ -299,3 +299,137 @@ def test_untrained_designs_grow_less_without_the_mask():
         means[mask] = float(np.mean([d.n_bodies for d in designs]))
     print(f"\n[untrained designs] locomotion2d mean bodies: unmasked {means[False]:.2f}, masked {means[True]:.2f}")
     assert 3.3 < means[False] < 3.9 and 4.05 < means[True] < 4.65 and means[True] - means[False] > 0.4
+
+
+# -- 7. PPO: minibatches, losses, optimiser ------------------------------------------------------------------
+# design_opt/agents/transform2act_agent.py:274-276  perm = shuffle(arange(n)) each epoch
+# design_opt/agents/transform2act_agent.py:250-256,282-286  batch_design (true in every cfg, e.g.
+#        hopper.yml:3): indices regrouped by use_transform_action 0 (skeleton), 1 (attribute), 2 (control),
+#        each group keeping the shuffled order
+# design_opt/agents/transform2act_agent.py:288-290  optim_iter_num = floor(n / mini_batch_size): the short
+#        last minibatch is dropped;  :45  use_mini_batch = mini_batch_size < min_batch_size (else the full batch)
+# khrylib/rl/agents/agent_pg.py:22  value_loss = (values_pred - returns).pow(2).mean(), own Adam (:23-25), no clip
+# design_opt/agents/transform2act_agent.py:44  policy_grad_clip = [(policy_net.parameters(), 40)]
+# design_opt/agents/transform2act_agent.py:128,133  torch.optim.Adam(..., lr, weight_decay) -> eps 1e-8 (torch's)
+# design_opt/agents/transform2act_agent.py:308-315  surr = -min(r A, clamp(r, 1 -/+ clip) A).mean(), no entropy
+# design_opt/cfg/hopper.yml:37,50,53-56  policy_lr 5e-5, value_lr 3e-4, clip 0.2, batch 50000, minibatch 2048,
+#        10 epochs
+T2A_STAGE_ORDER = ("skeleton", "attribute", "control")
+T2A_POLICY_GRAD_CLIP = 40.0
+T2A_ADAM_EPS = 1e-8
+
+
+def t2a_minibatches(perm, stage_of, size):
+    inds = [[], [], []]
+    for i in perm:
+        inds[stage_of[i]].append(i)
+    order = inds[0] + inds[1] + inds[2]
+    return [np.array(order[k * size : (k + 1) * size]) for k in range(len(order) // size)]
+
+
+@pytest.mark.parametrize("n,size", [(1000, 64), (1024, 128), (300, 2048), (5000, 2048)])
+def test_minibatches_sorted_by_stage_partial_dropped(n, size):
+    from edison.core.ppo import minibatch_indices
+
+    rng = np.random.default_rng(n)
+    stage_of = rng.choice(3, size=n, p=[0.02, 0.01, 0.97])
+    got = minibatch_indices(n, stage_of, size, np.random.default_rng(7), by_stage=True, drop_partial=True)
+    perm = np.random.default_rng(7).permutation(n)
+    want = t2a_minibatches(perm, stage_of, size) if n >= size else [perm[np.argsort(stage_of[perm], kind="stable")]]
+    assert len(got) == len(want) == max(n // size, 1)
+    for a, b in zip(got, want):
+        np.testing.assert_array_equal(a, b)
+    # edison's previous order stays one setting away: plain shuffled runs, the short one kept
+    plain = minibatch_indices(n, stage_of, size, np.random.default_rng(7))
+    np.testing.assert_array_equal(np.concatenate(plain), perm)
+
+
+class _SpyPolicy(torch.nn.Module):
+    """evaluate() records the samples it is asked about."""
+
+    def __init__(self):
+        super().__init__()
+        self.a = torch.nn.Parameter(torch.zeros(()))
+        self.c = torch.nn.Parameter(torch.zeros(()))
+        self.calls = []
+
+    def actor_parameters(self):
+        return [self.a]
+
+    def critic_parameters(self):
+        return [self.c]
+
+    def evaluate(self, stage, obs, actions):
+        self.calls.append(obs["id"].numpy().copy())
+        k = obs["id"].shape[0]
+        return self.a * torch.ones(k), torch.zeros(k), self.c * torch.ones(k)
+
+
+def test_ppo_update_uses_the_stage_sorted_minibatches_and_clips_only_the_policy(monkeypatch):
+    from edison.config import resolve
+    from edison.core import ppo as ppo_mod
+    from edison.core.trainer import build_optimizer, ppo_settings
+    from edison.tasks.robots.task import Locomotion2DTask
+
+    cfg = resolve(Locomotion2DTask().train_defaults, {}, ["minibatch=100", "epochs=2"])
+    settings = ppo_settings(cfg)
+    assert (settings.by_stage, settings.drop_partial, settings.clip_critic_grad) == (True, True, False)
+    rng = np.random.default_rng(0)
+    n = 1050
+    stage_of = rng.choice(3, size=n, p=[0.05, 0.05, 0.9])
+    index = np.zeros(n, np.int64)
+    stages = {}
+    for s, name in enumerate(T2A_STAGE_ORDER):
+        ids = np.flatnonzero(stage_of == s)
+        index[ids] = np.arange(ids.size)
+        stages[name] = ppo_mod.StageBatch({"id": torch.as_tensor(ids)}, torch.zeros(ids.size))
+    pol = _SpyPolicy()
+    opt = build_optimizer(cfg, pol)
+    clipped = []
+    real_clip = torch.nn.utils.clip_grad_norm_
+
+    def spy_clip(params, max_norm, *a, **k):
+        params = list(params)
+        clipped.append(([id(p) for p in params], max_norm))
+        return real_clip(params, max_norm, *a, **k)
+
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", spy_clip)
+    ppo_mod.ppo_update(pol, opt, stages, stage_of, index, np.zeros(n), rng.normal(size=n), rng.normal(size=n),
+                       np.zeros(n), settings, np.random.default_rng(5))
+    # the reference's index sets, epoch after epoch, from the same generator
+    ref_rng = np.random.default_rng(5)
+    want = []
+    for _ in range(2):
+        want += t2a_minibatches(ref_rng.permutation(n), stage_of, 100)
+    assert len(want) == 2 * (n // 100)
+    calls = iter(pol.calls)  # evaluate() runs once per stage present in a minibatch
+    for mb in want:
+        seen = np.concatenate([next(calls) for _ in np.unique(stage_of[mb])])
+        np.testing.assert_array_equal(np.sort(seen), np.sort(mb))
+    assert next(calls, None) is None
+    # only the policy's gradient is clipped, at 40
+    assert len(clipped) == len(want)
+    assert all(ids == [id(pol.a)] and m == T2A_POLICY_GRAD_CLIP for ids, m in clipped)
+    assert opt.param_groups[0]["eps"] == opt.param_groups[1]["eps"] == T2A_ADAM_EPS
+
+
+def test_value_and_policy_loss_formulas_and_robot_settings():
+    from edison.config import resolve
+    from edison.core.ppo import ppo_loss
+    from edison.tasks.robots.task import Locomotion2DTask
+
+    cfg = resolve(Locomotion2DTask().train_defaults, {})
+    assert (cfg.lr, cfg.critic_lr, cfg.clip, cfg.batch_size, cfg.minibatch, cfg.epochs) == (
+        5e-5, 3e-4, 0.2, 50_000, 2048, 10)
+    assert cfg.max_grad_norm == T2A_POLICY_GRAD_CLIP and cfg.clip_critic_grad is False
+    assert cfg.adam_eps == T2A_ADAM_EPS and cfg.ent_coef == 0.0
+    assert cfg.minibatch_by_stage is True and cfg.drop_partial_minibatch is True
+    g = torch.Generator().manual_seed(0)
+    logp, old = torch.randn(64, generator=g), torch.randn(64, generator=g)
+    adv, value, ret, ent = (torch.randn(64, generator=g) for _ in range(4))
+    loss, stats = ppo_loss(logp, old, adv, value, ret, ent, cfg.clip, cfg.vf_coef, cfg.ent_coef)
+    ratio = torch.exp(logp - old)
+    t2a_surr = -torch.min(ratio * adv, torch.clamp(ratio, 1.0 - 0.2, 1.0 + 0.2) * adv).mean()
+    t2a_value = (value - ret).pow(2).mean()
+    torch.testing.assert_close(stats.policy_loss, t2a_surr)
+    torch.testing.assert_close(loss, t2a_surr + t2a_value)  # the summed loss: the two networks share nothing

@@ -44,7 +44,11 @@ class Config:
     clip: float = 0.2  #: PPO ratio clip
     vf_coef: float = 0.5  #: value-loss weight
     ent_coef: float = 0.01  #: entropy bonus
-    max_grad_norm: float = 0.5  #: gradient-norm clip (actors and critics each)
+    max_grad_norm: float = 0.5  #: gradient-norm clip of the actors (and of the critics, see below)
+    clip_critic_grad: bool = True  #: clip the critics' gradient norm at max_grad_norm too
+    adam_eps: float = 1e-5  #: Adam's epsilon (both parameter groups)
+    minibatch_by_stage: bool = False  #: re-sort each epoch's shuffled samples by stage (design samples together)
+    drop_partial_minibatch: bool = False  #: skip an epoch's short last minibatch (unless it is the only one)
     target_kl: float | None = None  #: stop an update's epochs early past this approx-KL
     hidden: list[int] = field(default_factory=lambda: [256, 256])  #: hidden layer widths
 
@@ -104,7 +108,10 @@ class Config:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"{name} must be in [0, 1] (got {v})")
-        for name in ["lr", "critic_lr", "clip", "max_grad_norm", "buffer_temperature"]:
+        for name in ["clip_critic_grad", "minibatch_by_stage", "drop_partial_minibatch"]:
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} must be true or false (got {getattr(self, name)!r})")
+        for name in ["lr", "critic_lr", "clip", "max_grad_norm", "adam_eps", "buffer_temperature"]:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0 (got {getattr(self, name)})")
         if not 0.0 < self.buffer_ema <= 1.0:

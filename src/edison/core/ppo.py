@@ -92,6 +92,27 @@ class PPOSettings:
     ent_coef: float
     max_grad_norm: float
     target_kl: float | None = None
+    clip_critic_grad: bool = True  # clip the critics' gradient norm too (else only the actors')
+    by_stage: bool = False  # each epoch's shuffled samples re-sorted by stage
+    drop_partial: bool = False  # an epoch's short last minibatch skipped (unless it is the only one)
+
+
+def minibatch_indices(n: int, stage_of: np.ndarray, size: int, rng: np.random.Generator, by_stage: bool = False,
+                      drop_partial: bool = False) -> list[np.ndarray]:
+    """One epoch's minibatches: a random permutation of ``range(n)`` cut into runs of ``size``.
+
+    With ``by_stage`` the permutation is first re-sorted by ``stage_of`` (stable, so each stage's
+    samples stay in shuffled order), which puts a stage's samples together (Transform2Act's
+    ``batch_design``: a minibatch then holds one or two stages, not a mix of all). With
+    ``drop_partial`` only ``n // size`` full minibatches are taken, the remainder skipped this epoch,
+    except when ``n < size``: then the whole batch is the one minibatch (as the reference, which
+    updates on the full batch when its minibatch is not smaller than the batch).
+    """
+    perm = rng.permutation(n)
+    if by_stage:
+        perm = perm[np.argsort(np.asarray(stage_of)[perm], kind="stable")]
+    stop = n - n % size if drop_partial and n >= size else n
+    return [perm[start : start + size] for start in range(0, stop, size)]
 
 
 class StageBatch(NamedTuple):
@@ -136,9 +157,7 @@ def ppo_update(
     count = 0
     stop = False
     for _ in range(settings.epochs):
-        perm = rng.permutation(n)
-        for start in range(0, n, settings.minibatch):
-            mb = perm[start : start + settings.minibatch]
+        for mb in minibatch_indices(n, stage_of, settings.minibatch, rng, settings.by_stage, settings.drop_partial):
             parts_logp, parts_ent, parts_v, parts_ids = [], [], [], []
             for s, name in enumerate(names):
                 sel = mb[stage_of[mb] == s]
@@ -161,8 +180,9 @@ def ppo_update(
             # Actors and critics share no weights; each parameter group (actors, critics) is
             # clipped on its own so large value gradients never shrink the policy's step.
             grad_norm = torch.nn.utils.clip_grad_norm_(groups[0], settings.max_grad_norm)
-            for g in groups[1:]:
-                torch.nn.utils.clip_grad_norm_(g, settings.max_grad_norm)
+            if settings.clip_critic_grad:
+                for g in groups[1:]:
+                    torch.nn.utils.clip_grad_norm_(g, settings.max_grad_norm)
             optimizer.step()
             for k, v in stats._asdict().items():
                 sums[k] = sums.get(k, 0.0) + float(v)

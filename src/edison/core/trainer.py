@@ -66,6 +66,24 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def build_optimizer(cfg: Config, policy: Any) -> torch.optim.Adam:
+    """One Adam over two parameter groups, the actors (``lr``) and the critics (``critic_lr``)."""
+    return torch.optim.Adam(
+        [
+            {"params": policy.actor_parameters(), "lr": cfg.lr},
+            {"params": policy.critic_parameters(), "lr": cfg.critic_lr},
+        ],
+        eps=cfg.adam_eps,
+        fused=True,  # one kernel over all parameters: 5x faster than the per-tensor loop on CPU
+    )
+
+
+def ppo_settings(cfg: Config) -> PPOSettings:
+    return PPOSettings(cfg.epochs, cfg.minibatch, cfg.clip, cfg.vf_coef, cfg.ent_coef, cfg.max_grad_norm,
+                       cfg.target_kl, clip_critic_grad=cfg.clip_critic_grad, by_stage=cfg.minibatch_by_stage,
+                       drop_partial=cfg.drop_partial_minibatch)
+
+
 class Trainer:
     """One training run. ``Trainer(config, run_dir).run()`` trains and writes the run folder."""
 
@@ -87,22 +105,14 @@ class Trainer:
         cfg = self.cfg
         torch.set_num_threads(cfg.torch_threads)
         self.policy = task.make_policy(cfg.hidden, cfg.seed)
-        self.optimizer = torch.optim.Adam(
-            [
-                {"params": self.policy.actor_parameters(), "lr": cfg.lr},
-                {"params": self.policy.critic_parameters(), "lr": cfg.critic_lr},
-            ],
-            eps=1e-5,
-            fused=True,  # one kernel over all parameters: 5x faster than the per-tensor loop on CPU
-        )
+        self.optimizer = build_optimizer(cfg, self.policy)
         self.scheduler = make_scheduler(cfg, task)
         self.buffer, self.bandits = self.scheduler.buffer, self.scheduler.bandits
         # Trajectories draw their random streams per (seed, iteration, worker): see core/workers.py.
         self.ppo_rng = np.random.default_rng([cfg.seed, 1])  # minibatch order
         self.sampler: Sampler | None = None  # started at the first sample()
         self.evaluator = Evaluator(task, cfg.eval_episodes, cfg.top_k, cfg.seed)
-        self.settings = PPOSettings(cfg.epochs, cfg.minibatch, cfg.clip, cfg.vf_coef, cfg.ent_coef,
-                                    cfg.max_grad_norm, cfg.target_kl)
+        self.settings = ppo_settings(cfg)
         self.iteration = 0
         self.env_steps = 0
         self.times = {"wall_s": 0.0, "sample_s": 0.0, "update_s": 0.0, "eval_s": 0.0}

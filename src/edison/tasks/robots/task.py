@@ -128,7 +128,12 @@ class RobotTask(DesignTask):
             "lr": 5e-5,
             "critic_lr": 3e-4,
             "clip": 0.2,
-            "max_grad_norm": 40.0,
+            "max_grad_norm": 40.0,  # the policy's; the value network's gradient is not clipped
+            "clip_critic_grad": False,
+            "vf_coef": 2.0,  # 2 x the 0.5 x MSE of ppo_loss: the reference's plain MSE value loss
+            "adam_eps": 1e-8,  # torch's default, the reference's
+            "minibatch_by_stage": True,  # the reference's batch_design: design samples together
+            "drop_partial_minibatch": True,
             "ent_coef": 0.0,
             "num_envs": 32,
             "restart_min": 8,  # start trajectories 8 at a time: batched design-stage calls
