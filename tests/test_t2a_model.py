@@ -433,3 +433,27 @@ def test_value_and_policy_loss_formulas_and_robot_settings():
     t2a_value = (value - ret).pow(2).mean()
     torch.testing.assert_close(stats.policy_loss, t2a_surr)
     torch.testing.assert_close(loss, t2a_surr + t2a_value)  # the summed loss: the two networks share nothing
+
+
+# -- 11. the hidden setting ---------------------------------------------------------------------------------
+# design_opt/cfg/hopper.yml:13-14,18-19,23-24  skel/control/attr_index_mlp hdims [128, 128] (every cfg)
+# design_opt/cfg/hopper.yml:44  value_specs mlp [512, 256];  :46-47  value gnn hdims [64, 64, 64]
+T2A_VALUE_MLP = (512, 256)
+
+
+def test_hidden_setting_sizes_the_joint_specialised_mlps():
+    from edison.config import resolve
+    from edison.tasks.robots.task import Locomotion3DTask
+
+    task = Locomotion3DTask()
+    for overrides, want in (([], list(T2A_HDIMS)), (["hidden=[64, 32]"], [64, 32])):
+        cfg = resolve(task.train_defaults, {}, overrides)
+        assert cfg.hidden == want
+        pol = task.make_policy(cfg.hidden, 0)
+        for actor in pol.actors.values():
+            widths = [w.shape[-1] for w in actor.head.weights]
+            assert widths[:-1] == want and actor.head.weights[0].shape[1] == T2A_GNN_DIM
+        linears = [m for m in pol.critic.mlp if isinstance(m, torch.nn.Linear)]
+        assert tuple(m.out_features for m in linears[:-1]) == T2A_VALUE_MLP  # not the hidden setting
+    with pytest.raises(ValueError, match="joint-specialised"):
+        task.make_policy([], 0)

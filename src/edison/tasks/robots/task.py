@@ -135,6 +135,7 @@ class RobotTask(DesignTask):
             "minibatch_by_stage": True,  # the reference's batch_design: design samples together
             "drop_partial_minibatch": True,
             "ent_coef": 0.0,
+            "hidden": [128, 128],  # the actors' joint-specialised MLP (see make_policy)
             "num_envs": 32,
             "restart_min": 8,  # start trajectories 8 at a time: batched design-stage calls
             "eval_episodes": 4,
@@ -194,10 +195,19 @@ class RobotTask(DesignTask):
 
     # -- policies ----------------------------------------------------------------------------------
     def make_policy(self, hidden: Sequence[int], seed: int):
+        """The graph policy (:class:`~edison.models.gnn.GraphPolicy`). ``hidden`` (the ``hidden``
+        setting, ``[128, 128]`` for the robot tasks) are the hidden widths of the three actors'
+        joint-specialised MLPs; the other sizes are the reference's and fixed: the input
+        ``Linear`` and three ``GraphConv`` layers of 64 (actors and critic), the critic's
+        ``[512, 256]`` MLP."""
         from edison.models.gnn import GraphPolicy
 
+        widths = list(hidden)
+        if not widths or any(isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1 for h in widths):
+            raise ValueError(f"hidden (the joint-specialised MLP widths of the {self.name} actors) must be a "
+                             f"non-empty list of positive integers; got {hidden!r}")
         return GraphPolicy(node_dims=dict(self.node_dims), max_nodes=self.max_nodes, seed=seed,
-                           leading_features=DEPTH_FEATURES)
+                           hidden=[int(h) for h in widths], leading_features=DEPTH_FEATURES)
 
     # -- files and pictures --------------------------------------------------------------------------
     def design_to_json(self, design: rb.Robot) -> dict:
