@@ -152,7 +152,7 @@ def test_critic_columns_keep_one_layout_at_every_stage():
     from edison.tasks.robots.task import Locomotion2DTask
 
     task = Locomotion2DTask()
-    pol = task.make_policy(task_hidden(task), 0)
+    pol = task.make_policy(task.train_defaults["hidden"], 0)
     r = rb.seed_robot("locomotion2d")
     for _ in range(2):
         r = rb.apply_skeleton(r, rb.skeleton_mask(r)[:, rb.ADD].astype(np.int64))
@@ -192,10 +192,6 @@ def test_critic_columns_keep_one_layout_at_every_stage():
     mean = pol.critic.norm.mean.numpy()
     np.testing.assert_array_equal(mean[sim], 0.0)
     np.testing.assert_allclose(mean[design], design_in[:, design].mean(0), rtol=0, atol=1e-6)
-
-
-def task_hidden(task):
-    return task.train_defaults.get("hidden", [128, 128])
 
 
 # -- 6. skeleton actions: an unmasked categorical, forbidden choices are no-ops --------------------------
@@ -252,7 +248,11 @@ def test_forbidden_skeleton_choices_are_no_ops(name):
             want = rb.apply_skeleton(d, np.where(allowed[np.arange(n[b]), a], a, 0))
             assert new[b] == want
         designs = new
+    with pytest.raises(ValueError, match="forbidden must be one of"):
+        rb.apply_skeleton(designs[0], np.zeros(designs[0].n_bodies, np.int64), forbidden="skip")
     # the masked version stays available
+    with pytest.raises(ValueError, match="mask_skeleton"):
+        RobotTask(name, mask_skeleton="yes")
     masked = RobotTask(name, mask_skeleton=True)
     obs = masked.design_observe(designs, 0)
     for b, d in enumerate(designs):
