@@ -29,8 +29,8 @@ def one_thread():
 # design_opt/models/jsmlp.py:12  W = zeros(max_index, out_dim, input_dim)
 # design_opt/models/jsmlp.py:28  init.kaiming_uniform_(self.W, a=math.sqrt(5))
 # design_opt/models/jsmlp.py:29-31  bias ~ U(-1/sqrt(fan_in), 1/sqrt(fan_in)), fan_in of W
-# design_opt/models/jsmlp.py:50-52  rescale_linear: output W *= 0.1, b *= 0 (hopper.yml: rescale_linear true)
-# design_opt/cfg/hopper.yml:13-14  index MLP hdims [128, 128]; gnn hdims [64, 64, 64] (line 11)
+# design_opt/models/jsmlp.py:53-55  rescale_linear: output W *= 0.1, b *= 0 (hopper.yml:16 rescale_linear true)
+# design_opt/cfg/hopper.yml:14-15  index MLP hdims [128, 128]; gnn hdims [64, 64, 64] (line 11)
 T2A_KAIMING_A = math.sqrt(5)
 T2A_OUT_SCALE = 0.1
 T2A_HDIMS = (128, 128)
@@ -85,10 +85,10 @@ def test_policy_heads_use_the_index_linear_init():
 # -- 8. input layers ---------------------------------------------------------------------------------------
 # design_opt/models/gnn.py:18  self.in_fc = nn.Linear(in_dim, hdims[0])
 # design_opt/models/gnn.py:57  x = self.in_fc(x)  (no activation), then per layer (:63-64)
-#                              x = gconv(x, edge_index); x = relu(x)  (act defaults to relu, :21-23)
-# design_opt/models/transform2act_policy.py:144-147 (execution; skeleton/attribute alike):
+#                              x = gconv(x, edge_index); x = relu(x)  (act defaults to relu, :20-22)
+# design_opt/models/transform2act_policy.py:150-158 (execution; skeleton/attribute alike):
 #                              norm -> GNNSimple -> JSMLP  (no skel/attr/control_pre_mlp in hopper.yml)
-# design_opt/models/transform2act_critic.py:69-75: norm -> GNNSimple (value_specs.gnn_specs) -> MLP -> head
+# design_opt/models/transform2act_critic.py:69-76: norm -> GNNSimple (value_specs.gnn_specs) -> MLP -> head
 T2A_GNN_LAYERS = 3  # hopper.yml:11 hdims [64, 64, 64]
 
 
@@ -133,9 +133,9 @@ def test_input_linear_without_activation_in_actors_and_critic():
 
 # -- 5. the critic's column layout at every stage --------------------------------------------------------
 # design_opt/envs/hopper.py:263  obs = concatenate([attr_fixed_obs, sim_obs, design_obs]) at every stage
-# design_opt/cfg/hopper.yml:75 + hopper.py:223  attr_fixed = depth one-hot of max_body_depth = 4 (hopper.yml:77)
+# design_opt/cfg/hopper.yml:71 + hopper.py:223  attr_fixed = depth one-hot of max_body_depth = 4 (hopper.yml:77)
 # design_opt/envs/hopper.py:202,206  sim: root [angle, height, 3 qvel], others [q, 0, qdot, 0, 0] -> 5
-# design_opt/cfg/hopper.yml:83-103  design: offset (xz, 2), size, ext_start, gear -> 5
+# design_opt/cfg/hopper.yml:83-102  design: offset (xz, 2), size, ext_start, gear -> 5
 # design_opt/envs/hopper.py:315,300  design steps run at qpos0 with zero velocity: 2-D sim features are 0
 # design_opt/models/transform2act_agent.py:105  state_dim = attr_fixed + sim + design
 # design_opt/models/transform2act_critic.py:17,60-64  + one-hot stage flag (3) appended last
@@ -202,7 +202,7 @@ def test_critic_columns_keep_one_layout_at_every_stage():
 # design_opt/envs/hopper.py:59-63  apply_skel_action: `if a == 1 and allow_add_body` / `if a == 2 and
 #                                  allow_remove_body`: a forbidden choice does nothing
 # design_opt/utils/config.py:66  min_body_depth 1;  cfg/*.yml  max_body_depth 4
-# design_opt/envs/hopper.py:47  max_nchild defaults to 3;  design_opt/cfg/ant.yml:80-81  max_nchild 2
+# design_opt/envs/hopper.py:45  max_nchild defaults to 3;  design_opt/cfg/ant.yml:80-81  max_nchild 2
 # design_opt/models/transform2act_policy.py:207  skel_dist = Categorical(logits=skel_logits) (no mask),
 #                                  skel_uniform_prob 0 (:30)
 T2A_MIN_BODY_DEPTH = 1
@@ -312,7 +312,7 @@ def test_untrained_designs_grow_less_without_the_mask():
 # design_opt/agents/transform2act_agent.py:44  policy_grad_clip = [(policy_net.parameters(), 40)]
 # design_opt/agents/transform2act_agent.py:128,133  torch.optim.Adam(..., lr, weight_decay) -> eps 1e-8 (torch's)
 # design_opt/agents/transform2act_agent.py:308-315  surr = -min(r A, clamp(r, 1 -/+ clip) A).mean(), no entropy
-# design_opt/cfg/hopper.yml:37,50,53-56  policy_lr 5e-5, value_lr 3e-4, clip 0.2, batch 50000, minibatch 2048,
+# design_opt/cfg/hopper.yml:38,52,55-58  policy_lr 5e-5, value_lr 3e-4, clip 0.2, batch 50000, minibatch 2048,
 #        10 epochs
 T2A_STAGE_ORDER = ("skeleton", "attribute", "control")
 T2A_POLICY_GRAD_CLIP = 40.0
@@ -436,8 +436,8 @@ def test_value_and_policy_loss_formulas_and_robot_settings():
 
 
 # -- 11. the hidden setting ---------------------------------------------------------------------------------
-# design_opt/cfg/hopper.yml:13-14,18-19,23-24  skel/control/attr_index_mlp hdims [128, 128] (every cfg)
-# design_opt/cfg/hopper.yml:44  value_specs mlp [512, 256];  :46-47  value gnn hdims [64, 64, 64]
+# design_opt/cfg/hopper.yml:14-15,22-23,30-31  skel/control/attr_index_mlp hdims [128, 128] (every cfg)
+# design_opt/cfg/hopper.yml:45  value_specs mlp [512, 256];  :46-48  value gnn hdims [64, 64, 64]
 T2A_VALUE_MLP = (512, 256)
 
 
