@@ -67,7 +67,11 @@ class Config(BaseModel):
     clip: _float(gt=0.0, le=10.0) = 0.2  #: PPO ratio clip
     vf_coef: _float(ge=0.0, le=1e6) = 0.5  #: value-loss weight
     ent_coef: _float(ge=0.0, le=1e6) = 0.01  #: entropy bonus
-    max_grad_norm: _float(gt=0.0, le=1e9) = 0.5  #: gradient-norm clip (actors and critics each)
+    max_grad_norm: _float(gt=0.0, le=1e9) = 0.5  #: gradient-norm clip of the actors (and of the critics, see below)
+    clip_critic_grad: bool = True  #: clip the critics' gradient norm at max_grad_norm too
+    adam_eps: _float(gt=0.0, le=1.0) = 1e-5  #: Adam's epsilon (both parameter groups)
+    minibatch_by_stage: bool = False  #: re-sort each epoch's shuffled samples by stage (design samples together)
+    drop_partial_minibatch: bool = False  #: skip an epoch's short last minibatch (unless it is the only one)
     target_kl: _float(gt=0.0, le=1e3) | None = None  #: stop an update's epochs early past this approx-KL
     hidden: Annotated[list[_int(1, 16384)], Field(min_length=1, max_length=16)] = \
         Field(default_factory=lambda: [256, 256])  #: hidden layer widths

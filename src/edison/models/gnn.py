@@ -21,13 +21,14 @@ Per stage:
 The log-probability of an action is the sum of its counted per-node (per-entry) terms, and so is
 the entropy.
 
-Network (per stage, no shared weights): running normalisation of the node features (clip ±5),
-``Linear(F, 64)`` + tanh, three ``GraphConv(64, 64, aggr="add")`` + ReLU over the parent↔child
-edges, then a joint-specialised tanh MLP (one weight set per ``slot``) whose output layer is scaled
-by 0.1 with zero bias. Gaussian stages have a learned state-independent log-std per action entry
-(control 0, attribute -2.3). The critic normalises the node features padded to the widest stage
-plus the stage one-hot, runs three ``GraphConv`` layers of 64 and a ``[512, 256]`` tanh MLP on the
-root node's embedding.
+Network (per stage, no shared weights), Transform2Act's: running normalisation of the node
+features (clip ±5), ``Linear(F, 64)`` without activation, three ``GraphConv(64, 64, aggr="add")``
++ ReLU over the parent↔child edges, then a joint-specialised tanh MLP (one weight set per
+``slot``) whose output layer is scaled by 0.1 with zero bias. Gaussian stages have a learned
+state-independent log-std per action entry (control 0, attribute -2.3). The critic normalises
+the node features in the control stage's column layout (see :meth:`GraphPolicy._critic_input`)
+plus the stage one-hot, runs the same ``Linear`` + three ``GraphConv`` layers of 64 and a
+``[512, 256]`` tanh MLP on the root node's embedding.
 
 Batching: the valid nodes of all graphs of a batch form one disjoint-union graph, processed by a
 single forward pass; per-graph sums (log-probabilities, entropies) are segment sums over it.
@@ -135,8 +136,13 @@ class RunningNorm(nn.Module):
 
 class SlotMLP(nn.Module):
     """A tanh MLP with one set of weights per slot (body identity): node ``i`` is transformed by
-    the weights of ``slot[i]``. Every slot is initialised like an independent ``nn.Linear`` stack;
-    the output layer is scaled by ``out_scale`` and has zero bias.
+    the weights of ``slot[i]``; the output layer is scaled by ``out_scale`` and has zero bias.
+
+    Initialisation (Transform2Act's joint-specialised layers): each layer's weights are one
+    ``[num_slots, out, in]`` tensor drawn with ``kaiming_uniform_(a=√5)``, whose fan-in for a 3-D
+    tensor is ``out × in``, so weights and biases are ``U(±1/√(out·in))``: √out times narrower than
+    an ``nn.Linear`` of the same shape. They are stored transposed, ``[num_slots, in, out]``, for
+    ``h @ w``.
 
     Nodes are sorted by slot once; each slot present then runs its contiguous block through its
     own layers (a loop over slots, never over graphs).
@@ -149,10 +155,12 @@ class SlotMLP(nn.Module):
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for i in range(len(sizes) - 1):
-            fan_in, fan_out = sizes[i], sizes[i + 1]
-            bound = 1.0 / math.sqrt(fan_in)  # nn.Linear's default initialisation, per slot
-            w = torch.empty(num_slots, fan_in, fan_out).uniform_(-bound, bound)
-            b = torch.empty(num_slots, fan_out).uniform_(-bound, bound)
+            d_in, d_out = sizes[i], sizes[i + 1]
+            w = torch.empty(num_slots, d_out, d_in)
+            nn.init.kaiming_uniform_(w, a=math.sqrt(5))  # bound 1/sqrt(fan_in), fan_in = d_out * d_in
+            bound = 1.0 / math.sqrt(d_out * d_in)
+            b = torch.empty(num_slots, d_out).uniform_(-bound, bound)
+            w = w.transpose(1, 2).contiguous()
             if i == len(sizes) - 2:
                 w.mul_(out_scale)
                 b.zero_()
@@ -201,16 +209,19 @@ class SlotGroups(NamedTuple):
 
 
 class GraphStack(nn.Module):
-    """``layers`` × (GraphConv(aggr="add") → ReLU).
+    """``Linear(in_dim, dim)`` without activation, then ``layers`` × (GraphConv(aggr="add") → ReLU):
+    Transform2Act's ``GNNSimple`` (its ``in_fc``, then the convolutions).
 
-    The layers are torch_geometric ``GraphConv`` modules and hold the weights. :meth:`forward`
-    computes exactly what ``conv(x, edge_index)`` computes, ``lin_rel(sum of the neighbours'
-    features) + lin_root(x)``, without the generic message-passing machinery, which costs more
-    than the arithmetic on graphs this small (``tests/test_gnn.py`` checks both agree):
-    both linear maps run as one matmul, and the neighbour sum is then one ``index_add_`` of the
-    transformed features over the edges (the sum and the linear map commute). Where only some
-    nodes' outputs are read (``at``, e.g. the roots), the last layer is computed for those alone.
-    :meth:`forward_pyg` runs the modules themselves.
+    The layers are an ``nn.Linear`` (``pre``) and torch_geometric ``GraphConv`` modules, which
+    hold the weights. :meth:`forward` computes exactly what ``conv(x, edge_index)`` computes on
+    ``pre(x)``, ``lin_rel(sum of the neighbours' features) + lin_root(x)``, without the generic
+    message-passing machinery, which costs more than the arithmetic on graphs this small
+    (``tests/test_gnn.py`` checks both agree): both linear maps run as one matmul, and the
+    neighbour sum is then one ``index_add_`` of the transformed features over the edges (the sum
+    and the linear map commute). As ``pre`` has no activation, it is folded into the first layer's
+    matmul (``[W_rel; W_root] · W_pre`` is ``[2 dim, in_dim]``, and ``in_dim`` is smaller than
+    ``dim``). Where only some nodes' outputs are read (``at``, e.g. the roots), the last layer is
+    computed for those alone. :meth:`forward_pyg` runs the modules themselves.
     """
 
     #: Below this many nodes, computing every node and reading rows ``at`` costs fewer operations
@@ -219,16 +230,19 @@ class GraphStack(nn.Module):
 
     def __init__(self, in_dim: int, dim: int, layers: int):
         super().__init__()
+        if layers < 1:
+            raise ValueError(f"a graph stack needs at least one GraphConv layer, got {layers}")
         self.dim = dim
-        self.convs = nn.ModuleList(
-            [GraphConv(in_dim if i == 0 else dim, dim, aggr="add") for i in range(layers)]
-        )
+        self.pre = nn.Linear(in_dim, dim)
+        self.convs = nn.ModuleList([GraphConv(dim, dim, aggr="add") for _ in range(layers)])
 
     def forward(self, x: torch.Tensor, edge_index: torch.Tensor, at: torch.Tensor | None = None) -> torch.Tensor:
         """Node features ``[M, dim]``, or only the rows of nodes ``at`` (``[len(at), dim]``)."""
         src, dst = edge_index[0], edge_index[1]
         d = self.dim
         partial = len(self.convs) - 1 if at is not None and x.shape[0] >= self.partial_min_nodes else -1
+        if partial == 0:  # a single layer, computed at `at` alone: apply the input map first
+            x = self.pre(x)
         for i, conv in enumerate(self.convs):
             rel, root = conv.lin_rel, conv.lin_root
             if i == partial:
@@ -239,32 +253,37 @@ class GraphStack(nn.Module):
                 agg = x.new_zeros(at.numel(), x.shape[1]).index_add_(0, pos[dst[e]], x.index_select(0, src[e]))
                 w = torch.cat([rel.weight, root.weight], 1)  # [d, 2 in]
                 return torch.relu(torch.addmm(rel.bias, torch.cat([agg, x[at]], 1), w.t()))
-            y_rel, y_root = (x @ torch.cat([rel.weight, root.weight]).t()).split(d, 1)
+            w = torch.cat([rel.weight, root.weight])  # [2d, in]
+            if i == 0:  # pre folded in: [W_rel; W_root] (W_pre x + b_pre)
+                y = torch.addmm(w @ self.pre.bias, x, (w @ self.pre.weight).t())
+            else:
+                y = x @ w.t()
+            y_rel, y_root = y.split(d, 1)
             x = torch.relu((y_root + rel.bias).index_add_(0, dst, y_rel.index_select(0, src)))
         return x if at is None else x[at]
 
     def forward_pyg(self, x: torch.Tensor, edge_index: torch.Tensor) -> torch.Tensor:
+        x = self.pre(x)
         for conv in self.convs:
             x = torch.relu(conv(x, edge_index))
         return x
 
 
 class StageActor(nn.Module):
-    """One stage's actor: norm → Linear + tanh → GraphConv stack → joint-specialised MLP."""
+    """One stage's actor: norm → Linear → GraphConv stack → joint-specialised MLP."""
 
     def __init__(self, in_dim: int, out_dim: int, num_slots: int, hidden: Sequence[int], gnn_dim: int,
                  gnn_layers: int):
         super().__init__()
         self.norm = RunningNorm(in_dim)
-        self.pre = nn.Linear(in_dim, gnn_dim)
-        self.gnn = GraphStack(gnn_dim, gnn_dim, gnn_layers)
+        self.gnn = GraphStack(in_dim, gnn_dim, gnn_layers)
         self.head = SlotMLP(gnn_dim, hidden, out_dim, num_slots, out_scale=0.1)
 
     def forward(self, x: torch.Tensor, edge_index: torch.Tensor, slot: torch.Tensor,
                 rows: torch.Tensor | None = None) -> torch.Tensor:
         """Per-node outputs ``[M, out]``; given ``rows``, computed for those nodes only (the last
         GraphConv layer and the head), the other rows being zeros."""
-        h = tanh(self.pre(self.norm(x)))
+        h = self.norm(x)
         if rows is None:
             return self.head(self.gnn(h, edge_index), SlotGroups.of(slot))
         out = self.head(self.gnn(h, edge_index, at=rows), SlotGroups.of(slot[rows]))
@@ -272,7 +291,7 @@ class StageActor(nn.Module):
 
 
 class GraphCritic(nn.Module):
-    """norm → GraphConv stack → tanh MLP on the root nodes → value."""
+    """norm → Linear → GraphConv stack → tanh MLP on the root nodes → value."""
 
     def __init__(self, in_dim: int, gnn_dim: int, gnn_layers: int, hidden: Sequence[int]):
         super().__init__()
@@ -357,12 +376,19 @@ class GraphPolicy(nn.Module):
     ``node_dims`` maps each stage present (a subset of ``"skeleton"``, ``"attribute"``,
     ``"control"``) to its node-feature width; ``max_nodes`` bounds the slots (body identities);
     ``hidden`` are the joint-specialised MLP's hidden widths (default ``(128, 128)``).
+
+    Column layout (Transform2Act's, one for every stage): a stage narrower than the widest is
+    taken to hold the widest stage's first ``leading_features`` columns and its last ones (the
+    robots' design stages: the depth one-hot (4) and the 5 design values of the control layout
+    ``[depth, simulation, design]``). The critic reads every stage in the widest layout, with
+    zeros in the columns the stage lacks (the simulation features of a design step), so a column
+    of its input and of its running normalisation always holds the same feature.
     """
 
     def __init__(self, node_dims: Mapping[str, int], max_nodes: int, seed: int = 0,
                  hidden: Sequence[int] | None = None, *, gnn_dim: int = 64, gnn_layers: int = 3,
                  critic_hidden: Sequence[int] = (512, 256), control_log_std: float = 0.0,
-                 attribute_log_std: float = -2.3):
+                 attribute_log_std: float = -2.3, leading_features: int = 4):
         super().__init__()
         unknown = set(node_dims) - set(STAGES)
         if unknown or not node_dims:
@@ -373,6 +399,11 @@ class GraphPolicy(nn.Module):
         self.max_nodes = int(max_nodes)
         self.hidden = tuple(hidden) if hidden is not None else (128, 128)
         self.critic_node_dim = max(self.node_dims.values())
+        self.leading_features = int(leading_features)
+        narrow = {s: d for s, d in self.node_dims.items() if d < self.critic_node_dim}
+        if narrow and not 0 <= self.leading_features <= min(narrow.values()):
+            raise ValueError(f"leading_features must lie in [0, {min(narrow.values())}] (the narrowest "
+                             f"stage's width), got {leading_features}")
         gen_state = torch.random.get_rng_state()
         torch.manual_seed(seed)  # initialisation from the run's seed, global state restored below
         try:
@@ -404,9 +435,17 @@ class GraphPolicy(nn.Module):
         return x
 
     def _critic_input(self, obs: Mapping[str, Any], g: Graph, x: torch.Tensor) -> torch.Tensor:
-        x = nn.functional.pad(x, (0, self.critic_node_dim - x.shape[-1]))
-        stage = torch.as_tensor(obs["stage"]).float()[g.batch]
-        return torch.cat([x, stage], dim=-1)
+        """``[M, critic_node_dim + 3]``: the node features in the widest stage's layout (a narrower
+        stage's leading columns first, its other columns last, zeros between) and the stage
+        one-hot."""
+        m, f = x.shape
+        c = self.critic_node_dim
+        out = x.new_zeros(m, c + len(STAGES))
+        k = self.leading_features if f < c else f
+        out[:, :k] = x[:, :k]
+        out[:, c - (f - k) : c] = x[:, k:]
+        out[:, c:] = torch.as_tensor(obs["stage"]).to(x.dtype)[g.batch]
+        return out
 
     def _forward(self, stage: str, obs: Mapping[str, Any], actor: bool = True, counted_only: bool = False,
                  critic: bool = True):
