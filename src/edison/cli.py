@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -43,23 +42,33 @@ def _method(args: argparse.Namespace) -> tuple[str, float | None]:
     return name, p
 
 
-def _check_out(out: Path, overwrite: bool) -> None:
-    if not out.exists():
+def _check_backend(args: argparse.Namespace) -> None:
+    """--backend ray needs Ray and a well-formed --ray-address (checked before anything is written)."""
+    if args.backend != "ray":
         return
-    if not out.is_dir():
-        raise UsageError(f"--out {out} exists and is not a folder; choose another --out")
-    if not any(out.iterdir()):
-        return
-    if not overwrite:
-        raise UsageError(f"--out {out} already exists; pass --resume {out} to continue it, "
-                         "--overwrite to replace it, or choose another --out")
-    if not ((out / "config.json").is_file() or (out / "sweep.json").is_file()):
-        raise UsageError(f"--overwrite refuses to delete {out}: it does not look like an edison run or sweep folder")
+    from edison.core.workers import WorkerError
+    from edison.distributed import check_address, require_ray
+
+    try:
+        require_ray()
+        if args.ray_address is not None:
+            check_address(args.ray_address)
+    except WorkerError as e:
+        raise UsageError(str(e)) from None
+
+
+def _task(name: str, task_args: dict[str, Any]):
+    from edison.core.task import make_task
+
+    try:
+        return make_task(name, **task_args)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     from edison.config import resolve
-    from edison.core.task import make_task
+    from edison.core.runfolder import claim
     from edison.core.trainer import Trainer
 
     _tasks()
@@ -69,6 +78,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.workers is not None:
             raise UsageError("--workers is part of the run's config (it changes the results); a resumed run keeps "
                              "its own: drop --workers")
+        _check_backend(args)
         from edison.core.checkpoint import list_checkpoints
 
         if args.checkpoint is None and (Path(args.resume) / "config.json").is_file() \
@@ -82,7 +92,8 @@ def cmd_train(args: argparse.Namespace) -> int:
             trainer = Trainer.resume(args.resume, checkpoint=args.checkpoint, progress=not args.quiet,
                                      backend=args.backend, ray_address=args.ray_address)
         if trainer.env_steps >= trainer.cfg.steps:
-            summary = trainer.finish()
+            with trainer.locked():
+                summary = trainer.finish()
         else:
             summary = trainer.run()
         print(json.dumps(summary, indent=2))
@@ -91,6 +102,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UsageError("--task is required (or --resume DIR)")
     if not args.out:
         raise UsageError("--out DIR is required: the run folder to write")
+    # Everything is checked (method, config, task and its arguments, backend) before the run
+    # folder is claimed: an --overwrite with a bad input leaves the old run as it was.
     method, p = _method(args)
     user: dict[str, Any] = {"task": args.task, "method": method, "p": p, "seed": args.seed}
     if args.steps is not None:
@@ -99,17 +112,13 @@ def cmd_train(args: argparse.Namespace) -> int:
         user["workers"] = args.workers
     task_args = dict(_kv(a) for a in args.task_arg)
     user["task_args"] = task_args
-    try:
-        task = make_task(args.task, **task_args)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+    task = _task(args.task, task_args)
     cfg = resolve(getattr(task, "train_defaults", {}), user, args.set)
-    out = Path(args.out)
-    _check_out(out, args.overwrite)
-    if out.exists() and args.overwrite:
-        shutil.rmtree(out)
-    summary = Trainer(cfg, out, task=task, progress=not args.quiet, backend=args.backend,
-                      ray_address=args.ray_address).run()
+    _check_backend(args)
+    trainer = Trainer(cfg, args.out, task=task, progress=not args.quiet, backend=args.backend,
+                      ray_address=args.ray_address)
+    with claim(Path(args.out), args.overwrite, "run"):  # deletes an old run (with --overwrite) last
+        summary = trainer.run()
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -189,7 +198,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     _tasks()
     run_sweep(task=args.task, methods=args.methods, seeds=args.seeds, steps=args.steps, out=Path(args.out),
               jobs=args.jobs, overrides=args.set, task_args=[_kv(a) for a in args.task_arg],
-              overwrite=args.overwrite, threshold=args.threshold, check_out=_check_out,
+              overwrite=args.overwrite, threshold=args.threshold,
               backend=args.backend, ray_address=args.ray_address)
     return 0
 

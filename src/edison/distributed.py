@@ -45,7 +45,7 @@ def connect(address: str | None, num_cpus: int | None = None) -> bool:
     kwargs: dict[str, Any] = {"ignore_reinit_error": True, "logging_level": logging.WARNING,
                               "log_to_driver": False}
     if address:
-        _check_reachable(address)
+        check_address(address)
         kwargs["address"] = address
     else:
         # A cluster started here: its workers at normal priority (Ray's default niceness is 15,
@@ -63,9 +63,9 @@ def connect(address: str | None, num_cpus: int | None = None) -> bool:
     return True
 
 
-def _check_reachable(address: str, timeout: float = 5.0) -> None:
-    """Fail fast with a clear message when nothing listens at ``host:port`` (Ray itself retries
-    for minutes)."""
+def check_address(address: str, timeout: float = 5.0) -> None:
+    """Fail fast with a clear message when ``address`` is not host:port or nothing listens there
+    (Ray itself retries for minutes)."""
     if address == "auto" or "://" in address:
         return
     host, sep, port = address.rpartition(":")
@@ -163,10 +163,15 @@ class RaySampler(Sampler):
 
 # -- sweep runs as Ray tasks ----------------------------------------------------------------------
 def pack(folder: Path) -> bytes:
-    """A run folder as a gzipped tar archive (paths relative to the folder)."""
+    """A run folder as a gzipped tar archive (paths relative to the folder), without its lock
+    file (which belongs to the machine where it was taken)."""
+    from edison.core.runfolder import LOCK
+
     buf = io.BytesIO()
     with tarfile.open(fileobj=buf, mode="w:gz") as tar:
         for p in sorted(folder.rglob("*")):
+            if p.name == LOCK:
+                continue
             tar.add(p, arcname=str(p.relative_to(folder)), recursive=False)
     return buf.getvalue()
 

@@ -9,16 +9,16 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from edison.core.checkpoint import atomic_write_json, list_checkpoints
 from edison.core.meta import parse_method
+from edison.core.runfolder import claim, is_fresh, lock_folder, write_marker
 
 
 def run_folder(out: Path, label: str, seed: int) -> Path:
@@ -62,16 +62,28 @@ def _train_args(task: str, name: str, p: float | None, seed: int, steps: int | N
 
 def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path, jobs: int | None = None,
               overrides: list[str] = (), task_args: list[tuple[str, Any]] = (), overwrite: bool = False,
-              threshold: float | None = None, check_out: Callable[[Path, bool], None] | None = None,
+              threshold: float | None = None,
               backend: str = "local", ray_address: str | None = None) -> Path:
     """Run every (method, seed) pair not finished yet, then write the report. ``backend="local"``
     runs ``jobs`` runs at a time as processes here; ``"ray"`` submits every run as a Ray task to
     the cluster (which schedules them on its CPUs) and unpacks each run folder here when it ends."""
     from edison.core.task import make_task
-    from edison.report import write_report
+    from edison.core.workers import WorkerError
 
+    out = Path(out)
     runs = plan(methods, seeds)
     make_task(task, **dict(task_args))  # fail fast on a bad task or task argument
+    if backend not in ("local", "ray"):
+        raise ValueError(f"unknown backend {backend!r}; choose local or ray")
+    if backend == "ray":
+        from edison.distributed import check_address, require_ray
+
+        try:
+            require_ray()
+            if ray_address is not None:
+                check_address(ray_address)
+        except WorkerError as e:
+            raise ValueError(str(e)) from None
     spec = {"task": task, "methods": methods, "seeds": seeds, "steps": steps, "overrides": list(overrides),
             "task_args": [list(kv) for kv in task_args]}
     spec_path = out / "sweep.json"
@@ -79,16 +91,20 @@ def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path,
         old = json.loads(spec_path.read_text())
         if old != spec:
             raise ValueError(f"{out} holds a different sweep ({old}); pass --overwrite or choose another --out")
+        lock = lock_folder(out, "sweep")  # the same sweep again: continue it
     else:
-        if check_out is not None:
-            check_out(out, overwrite)
-        if out.exists() and overwrite:
-            shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(spec_path, spec)
+        lock = claim(out, overwrite, "sweep")  # checked; with --overwrite the old sweep is deleted
+    with lock:
+        if is_fresh(out):
+            write_marker(out, "sweep")
+        atomic_write_json(spec_path, spec)
+        return _run(task, runs, steps, out, jobs, overrides, task_args, threshold, backend, ray_address)
 
-    if backend not in ("local", "ray"):
-        raise ValueError(f"unknown backend {backend!r}; choose local or ray")
+
+def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, overrides, task_args,
+         threshold: float | None, backend: str, ray_address: str | None) -> Path:
+    from edison.report import write_report
+
     todo = [(r, run_folder(out, r[0], r[3])) for r in runs]
     todo = [(r, f) for r, f in todo if not (f / "summary.json").is_file()]
     if backend == "ray":

@@ -10,7 +10,9 @@
         log metrics; checkpoint everything needed to continue exactly
 
 A run lives in a folder: ``config.json``, ``metrics.csv``, ``tb/`` (TensorBoard), ``checkpoints/``,
-``designs/`` (best designs, JSON + PNG), ``summary.json``, ``curves.png``, ``train.log``.
+``designs/`` (best designs, JSON + PNG), ``summary.json``, ``curves.png``, ``train.log``, and
+``.edison-run`` (the marker of a folder this trainer created) and ``.lock`` (held while it
+writes: see :mod:`edison.core.runfolder`).
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from edison.core.checkpoint import (
     save_checkpoint,
 )
 from edison.core.evaluate import Evaluator, RankedDesign
+from edison.core.runfolder import FolderLock, is_fresh, lock_folder, write_marker
 from edison.core.ppo import PPOSettings, StageBatch, gae, ppo_update
 from edison.core.rollout import RolloutBatch, batch_stats
 from edison.core.task import DesignTask, make_task
@@ -122,9 +125,24 @@ class Trainer:
         :class:`OutputError` naming the newest intact checkpoint; nothing written before is
         damaged, since every file is replaced atomically."""
         try:
-            return self._run(stop_after)
+            with self.locked():
+                return self._run(stop_after)
         except OSError as e:
             raise self._output_error(e) from None
+
+    def locked(self) -> FolderLock:
+        """Create the run folder if needed and lock it for writing (``with trainer.locked(): ...``);
+        a folder this creates (or finds empty) gets the run marker. Another process writing the
+        folder raises :class:`~edison.core.runfolder.FolderBusy`."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        lock = lock_folder(self.run_dir, "run")
+        try:
+            if is_fresh(self.run_dir):
+                write_marker(self.run_dir, "run")
+        except BaseException:
+            lock.release()
+            raise
+        return lock
 
     def _output_error(self, e: OSError) -> "OutputError":
         found = list_checkpoints(self.run_dir)
