@@ -213,6 +213,8 @@ def cmd_export(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.out} already exists; pass --overwrite to replace it") from None
     except IsADirectoryError:
         raise UsageError(f"--out {args.out} is a folder; give a file name such as best.xml") from None
+    except NotADirectoryError as e:
+        raise UsageError(f"--out {args.out} cannot be written: {e}") from None
     print(path)
     return 0
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -229,6 +230,35 @@ def standalone_mjcf(
     return _header(robot, spec, description, tuple(notes)) + xml[:end] + key + xml[end:]
 
 
+_KINDS = [(stat.S_ISLNK, "a symbolic link"), (stat.S_ISFIFO, "a named pipe (FIFO)"),
+          (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")]
+
+
+def _check_target(out: Path, overwrite: bool) -> None:
+    """``out`` may be written: nothing there, or a regular file and ``overwrite``; its nearest
+    existing parent is a folder. Reads only."""
+    try:
+        st = os.lstat(out)
+    except FileNotFoundError:
+        st = None
+    except NotADirectoryError:
+        st = None  # a parent is a file: reported below
+    if st is None:
+        for parent in out.parents:
+            if os.path.lexists(parent):
+                if not parent.is_dir():
+                    raise NotADirectoryError(f"{parent} is a file, not a folder, so {out} cannot be created")
+                return
+        return
+    if stat.S_ISDIR(st.st_mode):
+        raise IsADirectoryError(f"{out} is a folder; pass the path of the .xml file to write")
+    if not stat.S_ISREG(st.st_mode):
+        what = next((name for test, name in _KINDS if test(st.st_mode)), "not a regular file")
+        raise ValueError(f"{out} is {what}; only a regular file is ever replaced: choose another path")
+    if not overwrite:
+        raise FileExistsError(f"{out} already exists; pass overwrite=True to replace it")
+
+
 def export_mjcf(
     run_dir: str | os.PathLike,
     out_path: str | os.PathLike,
@@ -238,14 +268,13 @@ def export_mjcf(
     """Write the rank-``rank`` design of a training run as a standalone MJCF file; returns its path.
 
     The file is written to a temporary sibling and moved into place, so a reader never sees a
-    partial file. An existing ``out_path`` raises ``FileExistsError`` unless ``overwrite``.
-    Missing parent folders are created. Errors of :func:`load_best_design` propagate.
+    partial file. An existing ``out_path`` raises ``FileExistsError`` unless ``overwrite``; only a
+    regular file is ever replaced (anything else there, a link, a named pipe, a device, raises
+    ``ValueError``). Missing parent folders are created (``NotADirectoryError`` if a parent is a
+    file). Errors of :func:`load_best_design` propagate.
     """
     out = Path(out_path)
-    if out.is_dir():
-        raise IsADirectoryError(f"{out} is a folder; pass the path of the .xml file to write")
-    if out.exists() and not overwrite:
-        raise FileExistsError(f"{out} already exists; pass overwrite=True to replace it")
+    _check_target(out, overwrite)
     name, task_args, robot, entry = read_best_entry(run_dir, rank)
     notes = [f"run: {Path(run_dir).resolve()} (task {name!r}, design rank {_check_rank(rank)})"]
     scores = [
