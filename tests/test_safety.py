@@ -266,3 +266,36 @@ def test_export_under_a_file_says_the_parent_is_a_file(robot_run, tmp_path, caps
     msg = one_error(capsys)
     assert "is a file, not a folder" in msg and "--overwrite" not in msg
     assert blocker.read_text() == "a file"
+
+
+# -- the best designs are replaced as a complete set ---------------------------------------------------
+def test_a_failed_render_leaves_the_previous_complete_set_of_designs(old_run):
+    import edison.tasks  # noqa: F401
+    from edison.core.trainer import Trainer
+    from edison.tasks.blocks import TetrisTask
+
+    class SecondRenderFails(TetrisTask):
+        calls = 0
+
+        def render_design(self, design):
+            SecondRenderFails.calls += 1
+            if SecondRenderFails.calls == 2:
+                raise RuntimeError("rendering failed")
+            return super().render_design(design)
+
+    designs = old_run / "designs"
+    trainer = Trainer.resume(old_run, task=SecondRenderFails(height=8))
+    assert len(trainer.ranked) == 3 and (designs / "best_3.png").is_file()
+    before = snapshot(designs)
+    trainer.ranked = trainer.ranked[::-1]  # a new order: every best_k would change
+    with pytest.raises(RuntimeError, match="rendering failed"):
+        trainer.write_designs()
+    assert snapshot(designs) == before
+
+    trainer.ranked = trainer.ranked[:2]  # now the set is smaller: best_3 is stale
+    trainer.write_designs()
+    assert sorted(p.name for p in designs.iterdir()) == ["best_1.json", "best_1.png", "best_2.json",
+                                                        "best_2.png", "eval_design.json"]
+    first = json.loads((designs / "best_1.json").read_text())
+    assert first["design"] == trainer.task.design_to_json(trainer.ranked[0].design)
+    assert (designs / "best_1.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -35,6 +35,7 @@ from edison.core.checkpoint import (
     CheckpointError,
     OutputError,
     remove_stale_temporaries,
+    atomic_write_bytes,
     atomic_write_json,
     atomic_write_text,
     list_checkpoints,
@@ -59,6 +60,10 @@ def _rng_state(rng: np.random.Generator) -> dict:
 
 def _set_rng_state(rng: np.random.Generator, state: dict) -> None:
     rng.bit_generator.state = state
+
+
+def _json_bytes(obj: Any) -> bytes:
+    return (json.dumps(obj, indent=2, sort_keys=False, allow_nan=True) + "\n").encode("utf-8")
 
 
 def _fmt(v: Any) -> str:
@@ -314,24 +319,34 @@ class Trainer:
         return " ".join(parts)
 
     def write_designs(self) -> None:
-        """Best designs (re-evaluated top-k, best first) as JSON and PNG, plus the eval design."""
+        """Best designs (re-evaluated top-k, best first) as JSON and PNG, plus the eval design.
+
+        Every file is made in memory first (a failing render changes nothing), then each is
+        replaced atomically, and only then are the files of ranks beyond the new set removed: a
+        crash at any point leaves every file complete."""
         import matplotlib.image
 
-        d = self.run_dir / "designs"
-        d.mkdir(parents=True, exist_ok=True)
-        for old in d.glob("best_*"):
-            old.unlink()
+        files: dict[str, bytes] = {}
         for rank, r in enumerate(self.ranked, start=1):
-            atomic_write_json(d / f"best_{rank}.json", {
+            files[f"best_{rank}.json"] = _json_bytes({
                 "rank": rank, "eval_return": r.eval_return, "buffer_value": r.buffer_value,
                 "description": self.task.describe_design(r.design), "design": self.task.design_to_json(r.design),
             })
-            matplotlib.image.imsave(d / f"best_{rank}.png", self.task.render_design(r.design))
+            png = io.BytesIO()
+            matplotlib.image.imsave(png, self.task.render_design(r.design), format="png")
+            files[f"best_{rank}.png"] = png.getvalue()
         if self.eval_design is not None:
-            atomic_write_json(d / "eval_design.json", {
+            files["eval_design.json"] = _json_bytes({
                 "description": self.task.describe_design(self.eval_design),
                 "design": self.task.design_to_json(self.eval_design),
             })
+        d = self.run_dir / "designs"
+        d.mkdir(parents=True, exist_ok=True)
+        for name, data in files.items():
+            atomic_write_bytes(d / name, data)
+        for old in d.glob("best_*"):
+            if old.name not in files and old.is_file():
+                old.unlink()
 
     # -- checkpoints ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
