@@ -299,3 +299,39 @@ def test_a_failed_render_leaves_the_previous_complete_set_of_designs(old_run):
     first = json.loads((designs / "best_1.json").read_text())
     assert first["design"] == trainer.task.design_to_json(trainer.ranked[0].design)
     assert (designs / "best_1.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# -- task arguments: --set task.KEY is the task that trains; unknown ones are refused by name ---------
+def test_set_task_argument_is_the_task_that_trains(tmp_path, capsys):
+    out = tmp_path / "narrow"
+    assert main(["train", "--task", "tetris", "--out", str(out), *TINY, "--set", "task.width=6"]) == 0
+    assert json.loads((out / "config.json").read_text())["task_args"] == {"height": 8, "width": 6}
+    capsys.readouterr()
+    assert main(["eval", str(out), "--episodes", "1"]) == 0  # the policy was trained on 6 columns
+    assert json.loads(capsys.readouterr().out)["episodes"] == 1
+
+
+@pytest.mark.parametrize("args", [["--set", "task.nonsense=1"], ["--task-arg", "nonsense=1"]])
+def test_unknown_task_arguments_are_refused_by_name(tmp_path, capsys, args):
+    out = tmp_path / "run"
+    assert main(["train", "--task", "tetris", "--out", str(out), *TINY, *args]) == 2
+    msg = one_error(capsys)
+    assert "'nonsense'" in msg and "width, height, max_placements" in msg
+    assert not out.exists()
+
+
+def test_unknown_task_arguments_of_a_robot_task_and_a_sweep(tmp_path, capsys):
+    assert main(["train", "--task", "swimmer", "--out", str(tmp_path / "r"), "--task-arg", "legs=3"]) == 2
+    assert "'legs'" in (msg := one_error(capsys)) and "skeleton_steps" in msg
+    assert main(["sweep", "--task", "tetris", "--methods", "edison", "--seeds", "1", "--out", str(tmp_path / "s"),
+                 "--task-arg", "nonsense=1"]) == 2
+    assert "'nonsense'" in (msg := one_error(capsys)) and "width" in msg
+    assert not (tmp_path / "r").exists() and not (tmp_path / "s").exists()
+
+
+def test_a_sweep_checks_its_settings_before_it_writes(tmp_path, capsys):
+    for bad, needle in ((["--set", "task.nonsense=1"], "'nonsense'"), (["--set", "batch_size=0"], "batch_size")):
+        assert main(["sweep", "--task", "tetris", "--methods", "edison", "--seeds", "1",
+                     "--out", str(tmp_path / "s"), *bad]) == 2
+        assert needle in one_error(capsys)
+        assert not (tmp_path / "s").exists()

@@ -114,6 +114,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     user["task_args"] = task_args
     task = _task(args.task, task_args)
     cfg = resolve(getattr(task, "train_defaults", {}), user, args.set)
+    if cfg.task_args != task_args:  # --set task.KEY=VALUE: the task that trains is the config's
+        task = _task(args.task, cfg.task_args)
     _check_backend(args)
     trainer = Trainer(cfg, args.out, task=task, progress=not args.quiet, backend=args.backend,
                       ray_address=args.ray_address)

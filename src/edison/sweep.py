@@ -72,7 +72,17 @@ def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path,
 
     out = Path(out)
     runs = plan(methods, seeds)
-    make_task(task, **dict(task_args))  # fail fast on a bad task or task argument
+    # Fail fast (before the folder is touched) on a bad task, task argument or --set value.
+    from edison.config import resolve
+
+    built = make_task(task, **dict(task_args))
+    for _, name, p, seed in runs:
+        user = {"task": task, "method": name, "p": p, "seed": seed, "task_args": dict(task_args)}
+        if steps is not None:
+            user["steps"] = steps
+        cfg = resolve(getattr(built, "train_defaults", {}), user, list(overrides))
+        if cfg.task_args != dict(task_args):
+            make_task(task, **cfg.task_args)
     if backend not in ("local", "ray"):
         raise ValueError(f"unknown backend {backend!r}; choose local or ray")
     if backend == "ray":

@@ -20,6 +20,7 @@ example and ``examples/`` for a complete small task.
 
 from __future__ import annotations
 
+import inspect
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any, Callable, Hashable, Mapping, Protocol, Sequence
@@ -194,10 +195,37 @@ def task_names() -> list[str]:
     return sorted(_REGISTRY)
 
 
+def task_arguments(name: str) -> list[str] | None:
+    """The keyword arguments task ``name`` takes, from its constructor's signature (following
+    ``**kwargs`` up to the base class that names them); None if it takes any."""
+    factory = _REGISTRY[name]
+    if isinstance(factory, type):
+        functions = [(c.__init__, True) for c in factory.__mro__ if "__init__" in vars(c)]
+    else:
+        functions = [(factory, False)]
+    names: list[str] = []
+    for fn, method in functions:
+        try:
+            params = list(inspect.signature(fn).parameters.values())[1 if method else 0:]
+        except (TypeError, ValueError):
+            return None
+        names += [p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+                  and p.name not in names]
+        if not any(p.kind is p.VAR_KEYWORD for p in params):
+            return names
+    return None
+
+
 def make_task(name: str, **kwargs: Any) -> DesignTask:
-    """Build a registered task; unknown names and bad arguments raise ``ValueError``."""
+    """Build a registered task; unknown names and bad arguments raise ``ValueError`` (an unknown
+    argument by name, with the task's arguments)."""
     if name not in _REGISTRY:
         raise ValueError(f"unknown task {name!r}; choose one of: {', '.join(task_names())}")
+    known = task_arguments(name)
+    unknown = [k for k in kwargs if known is not None and k not in known]
+    if unknown:
+        raise ValueError(f"bad arguments for task {name!r}: unknown {', '.join(map(repr, unknown))}; "
+                         f"its arguments are: {', '.join(known) or '(none)'}")
     try:
         return _REGISTRY[name](**kwargs)
     except TypeError as err:
