@@ -335,3 +335,16 @@ def test_a_sweep_checks_its_settings_before_it_writes(tmp_path, capsys):
                      "--out", str(tmp_path / "s"), *bad]) == 2
         assert needle in one_error(capsys)
         assert not (tmp_path / "s").exists()
+
+
+def test_a_worker_failure_before_the_first_checkpoint_claims_no_checkpoint(tmp_path, capsys):
+    import edison.tasks  # noqa: F401
+    from edison.core.task import register_task
+    from edison.tasks.blocks import TetrisTask
+
+    register_task("tetris-here-only", TetrisTask)  # the spawned rollout workers do not know it
+    out = tmp_path / "run"
+    assert main(["train", "--task", "tetris-here-only", "--workers", "2", "--out", str(out), *TINY]) == 1
+    msg = capsys.readouterr().err
+    assert msg.startswith("edison: error: rollout worker") and "could not start" in msg
+    assert "intact" not in msg and "no checkpoint was written yet" in msg

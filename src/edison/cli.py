@@ -326,8 +326,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"edison: error: {e}", file=sys.stderr)
         return 1
     except WorkerError as e:
-        print(f"edison: error: {e}\nthe last checkpoint is intact; continue with `edison train --resume DIR`",
-              file=sys.stderr)
+        print(f"edison: error: {e}", file=sys.stderr)  # a run's error says where it can continue from
         return 1
     except KeyboardInterrupt:
         print("edison: interrupted; continue with `edison train --resume DIR`", file=sys.stderr)

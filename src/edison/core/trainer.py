@@ -47,7 +47,7 @@ from edison.core.runfolder import FolderLock, is_fresh, lock_folder, write_marke
 from edison.core.ppo import PPOSettings, StageBatch, gae, ppo_update
 from edison.core.rollout import RolloutBatch, batch_stats
 from edison.core.task import DesignTask, make_task
-from edison.core.workers import BACKENDS, Sampler, Snapshot, make_sampler, make_scheduler, merge_shards, shard_sizes
+from edison.core.workers import BACKENDS, Sampler, Snapshot, WorkerError, make_sampler, make_scheduler, merge_shards, shard_sizes
 
 PPO_STATS = ["policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac", "explained_variance", "grad_norm"]
 #: Columns whose values depend on the machine's speed; everything else is reproducible by seed.
@@ -134,6 +134,8 @@ class Trainer:
                 return self._run(stop_after)
         except OSError as e:
             raise self._output_error(e) from None
+        except WorkerError as e:
+            raise WorkerError(f"{e}\n{self._where_to_continue()}") from None
 
     def locked(self) -> FolderLock:
         """Create the run folder if needed and lock it for writing (``with trainer.locked(): ...``);
@@ -148,6 +150,12 @@ class Trainer:
             lock.release()
             raise
         return lock
+
+    def _where_to_continue(self) -> str:
+        found = list_checkpoints(self.run_dir)
+        if found:
+            return f"the last checkpoint, {found[-1]}, is intact; continue with `edison train --resume {self.run_dir}`"
+        return f"no checkpoint was written yet; start again with `edison train --resume {self.run_dir}`"
 
     def _output_error(self, e: OSError) -> "OutputError":
         found = list_checkpoints(self.run_dir)
