@@ -173,6 +173,31 @@ def test_a_locked_run_is_neither_overwritten_nor_resumed(old_run, holder, capsys
     assert main(["train", "--resume", str(old_run), "--quiet"]) == 0  # the kernel dropped the lock
 
 
+def test_a_training_run_holds_its_folder_until_it_ends(tmp_path, capsys):
+    import time
+
+    run = tmp_path / "busy"
+    cmd = [sys.executable, "-m", "edison.cli", "train", "--task", "tetris", "--out", str(run), *TINY,
+           "--steps", "10000000"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env=dict(os.environ, PYTHONPATH=SRC))
+    try:
+        deadline = time.time() + 60
+        while not list((run / "checkpoints").glob("ckpt_*.pt")):  # training has begun
+            assert proc.poll() is None and time.time() < deadline
+            time.sleep(0.2)
+        marker = (run / MARKER).read_text()
+        assert json.loads((run / LOCK).read_text())["pid"] == proc.pid
+        assert train(run, "--overwrite") == 2
+        assert f"in use by edison process {proc.pid}" in one_error(capsys)
+        assert main(["train", "--resume", str(run), "--quiet"]) == 2
+        assert f"in use by edison process {proc.pid}" in one_error(capsys)
+        assert proc.poll() is None and (run / MARKER).read_text() == marker and (run / "config.json").is_file()
+    finally:
+        proc.kill()
+        proc.wait()
+
+
 def test_a_locked_sweep_is_not_overwritten(tmp_path, holder, capsys):
     from edison.core.runfolder import write_marker
 
