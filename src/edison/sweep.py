@@ -67,14 +67,13 @@ def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path,
     """Run every (method, seed) pair not finished yet, then write the report. ``backend="local"``
     runs ``jobs`` runs at a time as processes here; ``"ray"`` submits every run as a Ray task to
     the cluster (which schedules them on its CPUs) and unpacks each run folder here when it ends."""
+    from edison.config import resolve
     from edison.core.task import make_task
     from edison.core.workers import WorkerError
 
     out = Path(out)
     runs = plan(methods, seeds)
-    # Fail fast (before the folder is touched) on a bad task, task argument or --set value.
-    from edison.config import resolve
-
+    # Fail fast, before the folder is touched, on a bad task, task argument, --set value or backend.
     built = make_task(task, **dict(task_args))
     for _, name, p, seed in runs:
         user = {"task": task, "method": name, "p": p, "seed": seed, "task_args": dict(task_args)}
