@@ -20,6 +20,7 @@ example and ``examples/`` for a complete small task.
 
 from __future__ import annotations
 
+import inspect
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any, Callable, Hashable, Mapping, Protocol, Sequence
@@ -270,13 +271,42 @@ def task_factory(name: str, portable: bool = False) -> TaskFactory:
     raise _unknown(name)
 
 
+def task_arguments(factory: TaskFactory) -> list[str] | None:
+    """The keyword arguments a task factory takes, from its constructor's signature (following
+    ``**kwargs`` up to the base class that names them); None if it takes any. A factory that
+    stands in for a class (``factory.task_class()`` returns it) is read as that class."""
+    if callable(getattr(factory, "task_class", None)):
+        factory = factory.task_class()
+    if isinstance(factory, type):
+        functions = [(c.__init__, True) for c in factory.__mro__ if "__init__" in vars(c)]
+    else:
+        functions = [(factory, False)]
+    names: list[str] = []
+    for fn, method in functions:
+        try:
+            params = list(inspect.signature(fn).parameters.values())[1 if method else 0:]
+        except (TypeError, ValueError):
+            return None
+        names += [p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+                  and p.name not in names]
+        if not any(p.kind is p.VAR_KEYWORD for p in params):
+            return names
+    return None
+
+
 def make_task(name: str, **kwargs: Any) -> DesignTask:
     """Build a task by name (see :func:`task_factory`); unknown names and bad arguments raise
-    ``ValueError`` with a message that says what to change."""
+    ``ValueError`` with a message that says what to change (an unknown argument by name, with the
+    task's arguments)."""
     return _build(task_factory(name), name, kwargs)
 
 
 def _build(factory: TaskFactory, name: str, kwargs: dict[str, Any]) -> DesignTask:
+    known = task_arguments(factory)
+    unknown = [k for k in kwargs if known is not None and k not in known]
+    if unknown:
+        raise ValueError(f"bad arguments for task {name!r}: unknown {', '.join(map(repr, unknown))}; "
+                         f"its arguments are: {', '.join(known) or '(none)'}")
     try:
         task = factory(**kwargs)
     except TypeError as err:

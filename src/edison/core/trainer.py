@@ -10,7 +10,9 @@
         log metrics; checkpoint everything needed to continue exactly
 
 A run lives in a folder: ``config.json``, ``metrics.csv``, ``tb/`` (TensorBoard), ``checkpoints/``,
-``designs/`` (best designs, JSON + PNG), ``summary.json``, ``curves.png``, ``train.log``.
+``designs/`` (best designs, JSON + PNG), ``summary.json``, ``curves.png``, ``train.log``, and
+``.edison-run`` (the marker of a folder this trainer created) and ``.lock`` (held while it
+writes: see :mod:`edison.core.runfolder`).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from edison.core.checkpoint import (
     CheckpointError,
     OutputError,
     remove_stale_temporaries,
+    atomic_write_bytes,
     atomic_write_json,
     atomic_write_text,
     list_checkpoints,
@@ -40,11 +43,12 @@ from edison.core.checkpoint import (
     save_checkpoint,
 )
 from edison.core.evaluate import Evaluator, RankedDesign
+from edison.core.runfolder import FolderLock, is_fresh, lock_folder, write_marker
 from edison.core.ppo import PPOSettings, StageBatch, gae, ppo_update
 from edison.core.rollout import RolloutBatch, batch_stats
 from edison.core.task import DesignTask, check_portable, make_task
-from edison.core.workers import (BACKENDS, Sampler, Snapshot, make_sampler, make_scheduler, merge_shards, shard_sizes,
-                                  workers_in_process)
+from edison.core.workers import (BACKENDS, Sampler, Snapshot, WorkerError, make_sampler, make_scheduler, merge_shards,
+                                  shard_sizes, workers_in_process)
 
 PPO_STATS = ["policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac", "explained_variance", "grad_norm"]
 #: Columns whose values depend on the machine's speed; everything else is reproducible by seed.
@@ -57,6 +61,10 @@ def _rng_state(rng: np.random.Generator) -> dict:
 
 def _set_rng_state(rng: np.random.Generator, state: dict) -> None:
     rng.bit_generator.state = state
+
+
+def _json_bytes(obj: Any) -> bytes:
+    return (json.dumps(obj, indent=2, sort_keys=False, allow_nan=True) + "\n").encode("utf-8")
 
 
 def _fmt(v: Any) -> str:
@@ -139,9 +147,32 @@ class Trainer:
         :class:`OutputError` naming the newest intact checkpoint; nothing written before is
         damaged, since every file is replaced atomically."""
         try:
-            return self._run(stop_after)
+            with self.locked():
+                return self._run(stop_after)
         except OSError as e:
             raise self._output_error(e) from None
+        except WorkerError as e:
+            raise WorkerError(f"{e}\n{self._where_to_continue()}") from None
+
+    def locked(self) -> FolderLock:
+        """Create the run folder if needed and lock it for writing (``with trainer.locked(): ...``);
+        a folder this creates (or finds empty) gets the run marker. Another process writing the
+        folder raises :class:`~edison.core.runfolder.FolderBusy`."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        lock = lock_folder(self.run_dir, "run")
+        try:
+            if is_fresh(self.run_dir):
+                write_marker(self.run_dir, "run")
+        except BaseException:
+            lock.release()
+            raise
+        return lock
+
+    def _where_to_continue(self) -> str:
+        found = list_checkpoints(self.run_dir)
+        if found:
+            return f"the last checkpoint, {found[-1]}, is intact; continue with `edison train --resume {self.run_dir}`"
+        return f"no checkpoint was written yet; start again with `edison train --resume {self.run_dir}`"
 
     def _output_error(self, e: OSError) -> "OutputError":
         found = list_checkpoints(self.run_dir)
@@ -312,24 +343,34 @@ class Trainer:
         return " ".join(parts)
 
     def write_designs(self) -> None:
-        """Best designs (re-evaluated top-k, best first) as JSON and PNG, plus the eval design."""
+        """Best designs (re-evaluated top-k, best first) as JSON and PNG, plus the eval design.
+
+        Every file is made in memory first (a failing render changes nothing), then each is
+        replaced atomically, and only then are the files of ranks beyond the new set removed: a
+        crash at any point leaves every file complete."""
         import matplotlib.image
 
-        d = self.run_dir / "designs"
-        d.mkdir(parents=True, exist_ok=True)
-        for old in d.glob("best_*"):
-            old.unlink()
+        files: dict[str, bytes] = {}
         for rank, r in enumerate(self.ranked, start=1):
-            atomic_write_json(d / f"best_{rank}.json", {
+            files[f"best_{rank}.json"] = _json_bytes({
                 "rank": rank, "eval_return": r.eval_return, "buffer_value": r.buffer_value,
                 "description": self.task.describe_design(r.design), "design": self.task.design_to_json(r.design),
             })
-            matplotlib.image.imsave(d / f"best_{rank}.png", self.task.render_design(r.design))
+            png = io.BytesIO()
+            matplotlib.image.imsave(png, self.task.render_design(r.design), format="png")
+            files[f"best_{rank}.png"] = png.getvalue()
         if self.eval_design is not None:
-            atomic_write_json(d / "eval_design.json", {
+            files["eval_design.json"] = _json_bytes({
                 "description": self.task.describe_design(self.eval_design),
                 "design": self.task.design_to_json(self.eval_design),
             })
+        d = self.run_dir / "designs"
+        d.mkdir(parents=True, exist_ok=True)
+        for name, data in files.items():
+            atomic_write_bytes(d / name, data)
+        for old in d.glob("best_*"):
+            if old.name not in files and old.is_file():
+                old.unlink()
 
     # -- checkpoints ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

@@ -33,6 +33,7 @@ def _lazy(path: str):
         return _load(path)(**kwargs)
 
     factory.__qualname__ = factory.__name__ = path.rpartition(":")[2]
+    factory.task_class = lambda: _load(path)  # for the argument check, without building
     return factory
 
 
