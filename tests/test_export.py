@@ -78,8 +78,8 @@ def test_exported_mjcf_loads_alone_and_matches_the_model(name, tmp_path):
     mujoco.mj_kinematics(want, dw)
     np.testing.assert_allclose(dg.xpos, dw.xpos, atol=1e-9)
     if name == "gapcrosser":
-        assert mujoco.mj_name2id(got, mujoco.mjtObj.mjOBJ_GEOM, "platform1") >= 0
-        assert mujoco.mj_name2id(got, mujoco.mjtObj.mjOBJ_GEOM, "pit") >= 0
+        assert mujoco.mj_name2id(got, mujoco.mjtObj.mjOBJ_GEOM, "terrain1") >= 0
+        np.testing.assert_allclose(got.hfield_data, want.hfield_data)
 
     # the "start" keyframe: planar robots start clear of the ground
     assert got.nkey == 1

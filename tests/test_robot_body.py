@@ -573,34 +573,25 @@ def test_design_errors_on_tree_rules():
 
 # -- Gap Crosser terrain ---------------------------------------------------------------------------------------
 def test_gap_terrain_geometry():
+    # the measured geometry is checked against Transform2Act's numbers in test_t2a_robot.py
     terrain = GAPCROSSER.terrain
     assert isinstance(terrain, GapTerrain)
     m = build_model(seed_robot(GAPCROSSER), GAPCROSSER)
-    plats = []
-    k = 0
-    while (g := geom_id(m, f"platform{k}")) >= 0:
-        assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX and m.geom_bodyid[g] == 0
-        x, _, z = m.geom_pos[g]
-        hx, _, hz = m.geom_size[g]
-        assert z + hz == pytest.approx(0.5)  # platform tops at 0.5
-        plats.append((x - hx, x + hx))
-        k += 1
-    assert k == terrain.n_platforms
-    assert plats[0][0] < 0.0 < plats[0][1]  # the robot starts on platform 0
-    gaps = [(plats[i][1], plats[i + 1][0]) for i in range(k - 1)]
-    for i, (a, b) in enumerate(gaps):
-        assert b - a == pytest.approx(0.96)
-        assert a == pytest.approx(i * 3.2 + (3.2 - 0.96) / 2)
-    assert np.allclose(np.diff([g[0] for g in gaps]), 3.2)
-    assert plats[-1][1] >= 200.0  # ahead of anything a 1000-step episode covers
-    assert geom_id(m, "floor") == -1 and geom_id(m, "pit") >= 0
-    # the seed's foot (z 0.6) is above the platform top and the root hinge is at the start
+    assert m.nhfield == 1 and (m.hfield_nrow[0], m.hfield_ncol[0]) == (terrain.nrow, terrain.ncol)
+    for k, x in enumerate(terrain.copies_x):
+        g = geom_id(m, f"terrain{k}")
+        assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_HFIELD and m.geom_bodyid[g] == 0
+        np.testing.assert_allclose(m.geom_pos[g], [x, 0.0, terrain.z])
+    rows = m.hfield_data.reshape(terrain.nrow, terrain.ncol)
+    np.testing.assert_allclose(rows, np.tile(terrain.profile(), (terrain.nrow, 1)), atol=1e-6)
+    assert geom_id(m, "floor") == -1
+    # the seed's foot (z 0.55) is above the ground top and touches nothing
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
     assert d.ncon == 0
     # a custom terrain overrides the spec's
-    small = GapTerrain(length=20.0)
-    assert build_model(seed_robot(GAPCROSSER), GAPCROSSER, terrain=small).ngeom < m.ngeom
+    one = GapTerrain(copies_x=(17.0,))
+    assert build_model(seed_robot(GAPCROSSER), GAPCROSSER, terrain=one).ngeom == m.ngeom - 1
 
 
 def test_compile_rejects_other_spec():

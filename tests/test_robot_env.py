@@ -71,7 +71,7 @@ def expected_sim(name: str, model: mujoco.MjModel, data: mujoco.MjData, n: int) 
     if spec.plane == "xz":
         o = 0
         if spec.phase_period is not None:  # the phase leads every body's features
-            out[:, 0] = (q[0] / 3.2) % 1.0
+            out[:, 0] = q[0] / 3.2 - int(q[0] / 3.2)  # Transform2Act: negative behind x = 0
             o = 1
         out[0, o : o + 5] = [q[2], q[1], v[2], v[1], v[0]]
         for i, (qa, va) in enumerate(hinge, start=1):

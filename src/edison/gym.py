@@ -155,7 +155,7 @@ def _feature_bounds(spec: RobotSpec, n: int, sim_width: int) -> tuple[np.ndarray
     if spec.plane == "xz":
         o = 1 if spec.phase_period is not None else 0
         if o:
-            fix(slice(0, n), [0], 0.0, 1.0)
+            fix(slice(0, n), [0], -1.0, 1.0)  # x / P - trunc(x / P)
         fix(root, [o + 2, o + 3, o + 4], -c, c)  # [angle, height, angular velocity, vz, vx]
         fix(rest, [o + 1, o + 3, o + 4], -1.0, 1.0)  # [q, 0, qdot, 0, 0]
         fix(rest, [o + 2], -c, c)

@@ -18,8 +18,9 @@ Observations (batch first, ``N = structural_max_bodies(spec)``, padding rows are
 
                * ``"xz"``: root ``[angle, height, angular velocity, vz, vx]``,
                  others ``[q, 0, qdot, 0, 0]``; Gap Crosser leads every body's features with
-                 the phase ``frac(x / 3.2)`` of the root's x, as the reference does (so every
-                 joint sees where the gaps are without message passing), so ``S`` is 5 or 6;
+                 the phase ``x / 3.2 - trunc(x / 3.2)`` of the root's x (in ``(-1, 1)``: negative
+                 behind the start), as the reference does (so every joint sees where the gaps
+                 are without message passing), so ``S`` is 5 or 6;
                * ``"xy"``: root ``[angle, vx, vy, angular velocity]``, others ``[q, qdot, 0, 0]``;
                * ``"3d"``: root ``[z, quaternion (4), qvel (6), 0, 0]``, others ``[0 x 11, q, qdot]``.
 
@@ -464,7 +465,7 @@ class RobotEnv(ControlEnv):
         nodes = self._nodes[sl]  # a copy
         nodes[:, :, DEPTH_FEATURES : DEPTH_FEATURES + S] = self._state[sl[:, None, None], self._gather[sl]]
         if self.spec.phase_period is not None:
-            phase = np.mod(self._state[sl, self._q0] / self.spec.phase_period, 1.0)
+            phase = np.fmod(self._state[sl, self._q0] / self.spec.phase_period, 1.0)
             nodes[:, :, DEPTH_FEATURES] = np.where(self._mask[sl], phase[:, None], 0.0)
         stage = np.zeros((b, 3), dtype=np.float32)
         stage[:, 2] = 1.0  # control

@@ -187,8 +187,8 @@ def _header(robot: rb.Robot, spec: RobotSpec, description: str | None, notes: Se
         t = spec.terrain
         lines.insert(
             3 + len(notes),
-            f"terrain: platforms of top z {_num(t.top)} with gaps of {_num(t.gap_width)} m every "
-            f"{_num(t.period)} m, pits at z {_num(t.bottom)}",
+            f"terrain: Transform2Act's gap height field, ground from x {_num(t.x_start)} to {_num(t.x_end)}, "
+            f"top z {_num(t.top)}, pits at z {_num(t.bottom)}, a gap every {t.period:.4f} m",
         )
     body = "\n".join(("  " + _comment_safe(s)).rstrip() for s in lines)
     return "<!--\n" + body + "\n-->\n"

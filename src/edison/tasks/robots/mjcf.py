@@ -19,8 +19,9 @@ Layout of a compiled model (names are deterministic, ``i`` is the body's index i
   the body's radius; a bone shorter than :data:`~edison.tasks.robots.body.MIN_BONE_LENGTH` gives
   a sphere of the radius at the start. The 3D root is a sphere of ``spec.root_sphere_radius``.
 * A camera ``track`` in the root body follows the robot (``trackcom``).
-* Ground: a plane ``floor`` at z = 0 (``spec.floor``), or the Gap Crosser terrain: boxes
-  ``platform{k}`` with tops at ``terrain.top`` and a plane ``pit`` at ``terrain.bottom``.
+* Ground: a plane ``floor`` at z = 0 (``spec.floor``), or the Gap Crosser terrain: the height
+  field ``terrain`` (:class:`~edison.tasks.robots.specs.GapTerrain`, its elevation written into
+  the model) placed as geoms ``terrain{k}``, one per ``terrain.copies_x``, as Transform2Act does.
 """
 
 from __future__ import annotations
@@ -86,20 +87,21 @@ def _geom(i: int, bone: np.ndarray, radius: float, ext: float, friction: float) 
     return f'<geom name="g{i}" type="capsule" fromto="{_v(start)} {_v(bone)}" size="{_f(radius)}" {fr}/>'
 
 
-def _terrain_xml(terrain: GapTerrain) -> list[str]:
-    half_h = (terrain.top - terrain.bottom) / 2
-    zc = (terrain.top + terrain.bottom) / 2
-    out = [
-        f'<geom name="pit" type="plane" pos="0 0 {_f(terrain.bottom)}" size="0 0 0.05" '
+def _terrain_asset(terrain: GapTerrain) -> str:
+    prof = terrain.profile()
+    elevation = " ".join(f"{v:.6g}" for v in np.tile(prof, terrain.nrow))
+    return (
+        f'<hfield name="terrain" nrow="{terrain.nrow}" ncol="{terrain.ncol}" '
+        f'size="{_v((terrain.half_x, terrain.half_y, terrain.relief, terrain.base))}" elevation="{elevation}"/>'
+    )
+
+
+def _terrain_geoms(terrain: GapTerrain) -> list[str]:
+    return [
+        f'<geom name="terrain{k}" type="hfield" hfield="terrain" pos="{_f(x)} 0 {_f(terrain.z)}" '
         f'condim="3" contype="1" conaffinity="1" material="ground"/>'
+        for k, x in enumerate(terrain.copies_x)
     ]
-    for k, (lo, hi) in enumerate(terrain.platforms()):
-        out.append(
-            f'<geom name="platform{k}" type="box" pos="{_f((lo + hi) / 2)} 0 {_f(zc)}" '
-            f'size="{_f((hi - lo) / 2)} {_f(terrain.half_depth_y)} {_f(half_h)}" '
-            f'condim="3" contype="1" conaffinity="1" material="ground"/>'
-        )
-    return out
 
 
 def compile_mjcf(robot: Robot, spec: RobotSpec, terrain: GapTerrain | None = None) -> str:
@@ -153,6 +155,7 @@ def compile_mjcf(robot: Robot, spec: RobotSpec, terrain: GapTerrain | None = Non
         '<texture name="grid" type="2d" builtin="checker" rgb1="0.1 0.3 0.2" rgb2="0.2 0.4 0.3" '
         'width="32" height="32"/>',
         '<material name="ground" texture="grid" texrepeat="1 1" texuniform="true" reflectance="0.2"/>',
+        *([_terrain_asset(terrain)] if terrain is not None else []),
         "</asset>",
         "<worldbody>",
         '<light name="sun" directional="true" pos="0 0 5" dir="0 0 -1" diffuse="0.8 0.8 0.8"/>',
@@ -169,7 +172,7 @@ def compile_mjcf(robot: Robot, spec: RobotSpec, terrain: GapTerrain | None = Non
             'material="ground"/>'
         )
     if terrain is not None:
-        lines.extend(_terrain_xml(terrain))
+        lines.extend(_terrain_geoms(terrain))
 
     def emit(i: int) -> None:
         if i == 0:

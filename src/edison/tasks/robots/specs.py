@@ -28,6 +28,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+import numpy as np
+
 __all__ = [
     "GAPCROSSER",
     "LOCOMOTION2D",
@@ -57,51 +59,128 @@ class SeedBody:
     gear: float | None
 
 
+# Matplotlib's "Greens" colour map, red channel, at its nine stops 0, 1/8, ..., 1 (0-255). Transform2Act's
+# terrain image is this map reversed (high ground light), and MuJoCo builds a height field from a PNG's
+# red channel, so the red channel of the colour map shapes the lips of the gaps.
+_GREENS_RED = (247.0, 229.0, 199.0, 161.0, 116.0, 65.0, 35.0, 0.0, 0.0)
+
+
 @dataclass(frozen=True)
 class GapTerrain:
-    """Periodic platforms with gaps between them (Gap Crosser).
+    """Transform2Act's Gap Crosser ground: one height field, placed twice along x.
 
-    Platform ``k`` (``k = 0, 1, ...``) is centred at ``x = k * period`` and is
-    ``period - gap_width`` wide, so gap ``k`` spans
-    ``[k * period + w / 2, (k + 1) * period - w / 2]`` with ``w = period - gap_width``
-    (gap 0: 1.12 .. 2.08). The robot starts at ``x = 0``, the middle of platform 0, which also
-    reaches ``back`` metres behind it. Platforms are boxes from ``bottom`` up to ``top``; a plane
-    at ``bottom`` closes the pits. Platforms continue for ``length`` metres ahead of the start
-    (200 m, beyond anything a 1000-step episode at 8 ms covers at the best reported speeds of
-    about 15 m/s).
+    Transform2Act (``assets/mujoco_envs/gap.xml``) loads the height field ``floor`` (size
+    ``32 32 2 0.1``: half extents 32 m, relief 2 m, base 0.1 m) from the image
+    ``assets/mujoco_terrains/gap_terrain.png`` and places it at ``x = 17`` and ``x = 49``,
+    ``z = -1.5``: ground from ``x = -15`` to ``x = 81`` (nothing beyond), tops at z 0.5, pits down
+    to z -1.5, overlapping where ``17 <= x <= 49`` (there the higher copy counts). The image is
+    496 x 369 pixels, every row the same: a square wave of platforms (70 % of each period) and
+    gaps (30 %), drawn by matplotlib with the ``Greens_r`` colour map and anti-aliased edges.
+    MuJoCo reads the red channel, scales it to ``[0, 1]`` and puts column ``c`` at
+    ``x = -32 + c * 64 / 495`` of each copy, linear between columns.
+
+    This class rebuilds that profile instead of shipping the image: column ``c``'s value is the
+    share of the window ``[c + 0.5 - filter_px / 2, c + 0.5 + filter_px / 2]`` covered by the
+    platforms ``[first_rise_px + k * period_px, ... + platform_px]``, mapped through the red
+    channel of ``Greens_r`` and scaled to ``[0, 1]``. The four numbers are fitted to the image's
+    red channel, which they reproduce to 2.2/246 in every column (0 or 1 exactly on the 80 % of
+    columns that are flat). On the ground that makes gaps with sloped lips: 1.10-1.29 m wide at
+    the top, 0.81-1.00 m at mid-depth, 0.58-0.78 m at the bottom, the first lip at x = 0.774;
+    a period of ``period_px * 64 / 495`` = 3.2145 m (the image's 24.862 pixels per 3.2 m gap
+    period meet MuJoCo's 495 column steps over 64 m). The EDiSon paper (E.1.4) describes the same
+    terrain as gaps 0.96 m wide every 3.2 m at height 0.5: the nominal square wave.
+
+    The surface does not depend on y, but MuJoCo makes contacts per grid cell, so the row spacing
+    changes the contact forces. The image's 369 rows over 64 m put a row line at y = 0 and one
+    every 64/368 m; here ``nrow`` rows keep that spacing and that line over a strip of
+    ``2 * half_y`` (robots of these tasks stay at y = 0), which simulates the same as the full
+    field (to 1e-11 m over 600 control steps) with a model 30 times smaller.
     """
 
-    gap_width: float = 0.96
-    period: float = 3.2
-    top: float = 0.5
-    bottom: float = -1.5  # the reference's height field sits at z = -1.5 with 2 m of relief
-    length: float = 200.0
-    back: float = 10.0
-    half_depth_y: float = 1.0  # half extent of the boxes across the plane of motion
+    half_x: float = 32.0
+    half_y: float = 5 * 64.0 / 368  # five of the image's rows on each side of y = 0
+    relief: float = 2.0
+    base: float = 0.1
+    copies_x: tuple[float, ...] = (17.0, 49.0)
+    z: float = -1.5
+    ncol: int = 496
+    nrow: int = 11
+    first_rise_px: float = 6.8373
+    period_px: float = 24.8620
+    platform_px: float = 17.4058
+    filter_px: float = 1.24
+    red_channel: bool = True  # False: the coverage itself (straight lips)
 
     @property
-    def platform_width(self) -> float:
-        return self.period - self.gap_width
+    def top(self) -> float:
+        return self.z + self.relief
 
     @property
-    def n_platforms(self) -> int:
-        return int(math.ceil((self.length + self.platform_width / 2) / self.period)) + 1
+    def bottom(self) -> float:
+        return self.z
 
-    def platforms(self) -> list[tuple[float, float]]:
-        """``(x_start, x_end)`` of each platform, in order."""
-        w = self.platform_width
-        out = []
-        for k in range(self.n_platforms):
-            lo = k * self.period - w / 2
-            if k == 0:
-                lo = -self.back
-            out.append((lo, k * self.period + w / 2))
+    @property
+    def x_start(self) -> float:
+        return min(self.copies_x) - self.half_x
+
+    @property
+    def x_end(self) -> float:
+        return max(self.copies_x) + self.half_x
+
+    @property
+    def column_step(self) -> float:
+        return 2.0 * self.half_x / (self.ncol - 1)
+
+    @property
+    def period(self) -> float:
+        """The period of the gaps on the ground, in metres."""
+        return self.period_px * self.column_step
+
+    def profile(self) -> np.ndarray:
+        """``float64 [ncol]``: each column's elevation in ``[0, 1]`` (0: pit bottom, 1: top)."""
+        centre = np.arange(self.ncol) + 0.5
+        lo, hi = centre - self.filter_px / 2, centre + self.filter_px / 2
+        k = np.arange(
+            math.floor((lo[0] - self.first_rise_px - self.platform_px) / self.period_px),
+            math.ceil((hi[-1] - self.first_rise_px) / self.period_px) + 1,
+        )
+        rise = self.first_rise_px + k * self.period_px
+        cover = np.clip(
+            np.minimum(hi[:, None], rise[None, :] + self.platform_px) - np.maximum(lo[:, None], rise[None, :]),
+            0.0,
+            None,
+        ).sum(axis=1) / self.filter_px
+        cover = np.clip(np.round(cover, 12), 0.0, 1.0)
+        if self.red_channel:
+            stops = np.linspace(0.0, 1.0, len(_GREENS_RED))
+            cover = np.interp(1.0 - cover, stops, _GREENS_RED)
+        lo_v, hi_v = cover.min(), cover.max()
+        return (cover - lo_v) / (hi_v - lo_v) if hi_v > lo_v else np.zeros_like(cover)
+
+    def height(self, x) -> np.ndarray:
+        """Ground height at ``x`` (any shape); ``-inf`` where there is no ground."""
+        x = np.asarray(x, dtype=np.float64)
+        cols = np.linspace(-self.half_x, self.half_x, self.ncol)
+        prof = self.z + self.relief * self.profile()
+        out = np.full(x.shape, -np.inf)
+        for cx in self.copies_x:
+            inside = np.abs(x - cx) <= self.half_x
+            out = np.where(inside, np.maximum(out, np.interp(x - cx, cols, prof)), out)
         return out
 
-    def gaps(self) -> list[tuple[float, float]]:
-        """``(x_start, x_end)`` of each gap between consecutive platforms."""
-        p = self.platforms()
-        return [(p[k][1], p[k + 1][0]) for k in range(len(p) - 1)]
+    def gaps(self, z_level: float | None = None, resolution: float = 1e-3) -> list[tuple[float, float]]:
+        """``(x_start, x_end)`` of each stretch of ground lower than ``z_level`` (default: just
+        below the top), found on a grid of ``resolution`` metres; stretches cut by the ends of the
+        ground are left out."""
+        level = self.top - 1e-3 if z_level is None else float(z_level)
+        x = np.arange(self.x_start, self.x_end + resolution / 2, resolution)
+        low = self.height(x) < level
+        step = np.diff(low.astype(np.int8))
+        starts = np.flatnonzero(step == 1) + 1  # first low sample of each run
+        ends = np.flatnonzero(step == -1)  # last low sample of each run
+        if low[0]:
+            ends = ends[1:]
+        return [(float(x[a] - resolution / 2), float(x[b] + resolution / 2)) for a, b in zip(starts, ends)]
 
 
 @dataclass(frozen=True)
@@ -315,7 +394,7 @@ GAPCROSSER = replace(
     gamma=0.999,
     floor=False,
     terrain=GapTerrain(),
-    seed_description=LOCOMOTION2D.seed_description + "; starts on a platform of top z 0.5",
+    seed_description=LOCOMOTION2D.seed_description + "; starts on ground of top z 0.5, 0.77 m before the first gap",
     min_height=1.0,  # the paper's E.1.4 (the reference's configuration agrees)
     # The facts list no upper bound for Gap Crosser; the reference's code applies its default 2.0.
     max_height=2.0,

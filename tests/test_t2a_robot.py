@@ -1,0 +1,192 @@
+"""The robot setup against Transform2Act (github Khrylx/Transform2Act, commit 23c5f0a).
+
+Every expected number here is read from Transform2Act's files (the comment names the file and
+line), or measured on them where said, never computed with edison's own code.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from edison.tasks.robots import body as rb
+from edison.tasks.robots.env import RobotEnv
+from edison.tasks.robots.mjcf import build_model
+from edison.tasks.robots.specs import GAPCROSSER, SPECS, GapTerrain
+
+# -- Transform2Act's numbers ------------------------------------------------------------------------
+# assets/mujoco_envs/gap.xml, line 39: <hfield name="floor" size="32 32 2 0.1" file=".../gap_terrain.png"/>
+T2A_HFIELD_SIZE = (32.0, 32.0, 2.0, 0.1)
+# assets/mujoco_envs/gap.xml, lines 16-17: geoms floor1 and floor2, type hfield, pos "17 0 -1.5", "49 0 -1.5"
+T2A_HFIELD_X = (17.0, 49.0)
+T2A_HFIELD_Z = -1.5
+# assets/mujoco_terrains/gap_terrain.png (496 x 369 RGBA, every row the same): the red channel of a row,
+# as (value, run length) from column 0; MuJoCo builds the height field from this channel scaled to [0, 1].
+T2A_IMAGE_RED_RUNS = (
+    (0, 6), (28, 1), (246, 17), (46, 1), (0, 6), (55, 1), (246, 16), (245, 1), (17, 1), (0, 6), (98, 1),
+    (246, 16), (229, 1), (0, 7), (139, 1), (246, 16), (203, 1), (0, 7), (176, 1), (246, 16), (170, 1),
+    (0, 7), (207, 1), (246, 16), (132, 1), (0, 7), (232, 1), (246, 16), (90, 1), (0, 6), (22, 1),
+    (246, 17), (50, 1), (0, 6), (50, 1), (246, 17), (22, 1), (0, 6), (85, 1), (246, 16), (233, 1),
+    (0, 7), (128, 1), (246, 16), (210, 1), (0, 7), (168, 1), (246, 16), (180, 1), (0, 7), (201, 1),
+    (246, 16), (139, 1), (0, 7), (227, 1), (246, 16), (98, 1), (0, 6), (13, 1), (244, 1), (246, 16),
+    (58, 1), (0, 6), (43, 1), (246, 17), (31, 1), (0, 6), (74, 1), (246, 16), (238, 1), (0, 7),
+    (118, 1), (246, 16), (215, 1), (0, 7), (158, 1), (246, 16), (186, 1), (0, 7), (192, 1), (246, 16),
+)
+# Measured on Transform2Act's gap.xml terrain (the two hfield geoms above loaded with the PNG in MuJoCo),
+# by vertical rays (mj_ray) every 1 mm at y = 0.013: (x where the ground first is lower, width) of every
+# stretch ahead of x = 0 lower than just below the top (z < 0.499), than mid-depth (z < -0.5) and than
+# just above the bottom (z < -1.499).
+T2A_LIP_GAPS = (
+    (0.774, 1.293), (4.007, 1.291), (7.239, 1.163), (10.471, 1.164), (13.704, 1.163), (16.808, 1.097),
+    (20.039, 1.099), (23.271, 1.099), (26.504, 1.098), (29.736, 1.099), (32.968, 1.099), (36.201, 1.097),
+    (39.306, 1.096), (42.536, 1.099), (45.768, 1.099), (49.001, 1.098), (52.039, 1.293), (55.271, 1.293),
+    (58.504, 1.292), (61.736, 1.285), (64.968, 1.164), (68.201, 1.163), (71.306, 1.290), (74.536, 1.293),
+    (77.768, 1.293),
+)
+T2A_MID_GAPS = (
+    (0.939, 0.946), (4.145, 0.964), (7.341, 0.991), (10.552, 1.002), (13.775, 0.993), (16.997, 0.836),
+    (20.222, 0.833), (23.441, 0.822), (26.648, 0.810), (29.843, 0.824), (33.053, 0.832), (36.274, 0.835),
+    (39.495, 0.837), (42.720, 0.834), (45.941, 0.827), (49.001, 0.964), (52.222, 0.946), (55.441, 0.944),
+    (58.648, 0.960), (61.843, 0.989), (65.053, 1.000), (68.274, 0.998), (71.495, 0.977), (74.720, 0.951),
+    (77.941, 0.944),
+)
+T2A_BOTTOM_GAPS = (
+    (1.033, 0.776), (4.265, 0.776), (7.497, 0.648), (10.729, 0.648), (13.961, 0.648), (17.065, 0.583),
+    (20.297, 0.583), (23.530, 0.582), (26.762, 0.582), (29.994, 0.582), (33.226, 0.583), (36.459, 0.582),
+    (39.562, 0.583), (42.794, 0.583), (46.027, 0.582), (49.065, 0.776), (52.297, 0.776), (55.530, 0.776),
+    (58.762, 0.776), (61.994, 0.648), (65.226, 0.648), (68.459, 0.647), (71.562, 0.776), (74.794, 0.776),
+    (78.027, 0.776),
+)
+# The same rays: ground height at x (None: the ray hits nothing, no ground).
+T2A_RAY_HEIGHTS = (
+    (-15.5, None), (-14.99, -1.5), (0.0, 0.5), (0.5, 0.5), (0.774, 0.4987), (0.8, 0.3745), (0.9, -0.1034),
+    (1.0, -1.1545), (1.4, -1.5), (2.0, 0.3365), (2.06, 0.4837), (2.1, 0.5), (17.0, -0.5528), (33.3, -1.5),
+    (48.99, 0.5), (49.05, -1.2854), (80.9, 0.5), (81.5, None),
+)
+# design_opt/envs/gap.py, line 212: phase_ob = qpos[0] / 3.2 - int(qpos[0] / 3.2)
+T2A_PHASE_PERIOD = 3.2
+# assets/mujoco_envs/gap.xml and hopper.xml, line 17/20: root body at z 1.25, rootz slide with ref 1.25
+T2A_ROOT_Z = 1.25
+# design_opt/envs/hopper.py and gap.py, lines 278-279 / 292-293: qpos, qvel += U(-0.005, 0.005)
+T2A_PLANAR_NOISE = 0.005
+# design_opt/envs/gap.py, line 309: qpos[1] += 0.05 until no contact with a ground geom (line 298: at execution)
+T2A_GAP_RAISE = 0.05
+# design_opt/envs/ant.py, lines 284-290 and swimmer.py, lines 271-272: U(-0.1, 0.1) noise; the ant's
+# root z is then set to 0.4 (env_specs init_height, default True)
+T2A_WIDE_NOISE = 0.1
+T2A_ANT_ROOT_Z = 0.4
+
+
+def _image_red() -> np.ndarray:
+    return np.concatenate([np.full(n, v, dtype=np.float64) for v, n in T2A_IMAGE_RED_RUNS])
+
+
+def _ray_height(model: mujoco.MjModel, data: mujoco.MjData, x: float, y: float = 0.013) -> float | None:
+    """Height of the first thing a vertical ray at (x, y) hits (off y = 0: rays along a row line
+    of a height field can slip between its triangles)."""
+    gid = np.zeros(1, dtype=np.int32)
+    d = mujoco.mj_ray(model, data, np.array([x, y, 5.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, gid)
+    return None if d < 0 else 5.0 - d
+
+
+def _terrain_only(model: mujoco.MjModel) -> mujoco.MjData:
+    """Data with the robot moved far ahead of the terrain (x + 300), so rays see only the ground."""
+    data = mujoco.MjData(model)
+    data.qpos[0] = 300.0
+    mujoco.mj_forward(model, data)
+    return data
+
+
+def _reaching_down(name: str) -> rb.Robot:
+    """Two children added under every body that may add, all bones straight down at full length:
+    at qpos0 the limbs reach below z = 0."""
+    robot = rb.seed_robot(name)
+    for _ in range(2):
+        robot = rb.apply_skeleton(robot, rb.skeleton_mask(robot)[:, rb.ADD].astype(np.int64))
+    u = np.array([b.attrs for b in robot.bodies])
+    u[:, rb.OFFSET_A], u[:, rb.OFFSET_B] = 0.0, -1.0
+    act = np.where(rb.attribute_mask(robot), u - np.array([b.attrs for b in robot.bodies]), 0.0)
+    return rb.apply_attributes(robot, act)
+
+
+def _grown(name: str, seed: int) -> rb.Robot:
+    """A random design: five skeleton steps of random allowed moves, five random attribute steps."""
+    rng = np.random.default_rng(seed)
+    robot = rb.seed_robot(name)
+    for _ in range(5):
+        mask = rb.skeleton_mask(robot)
+        acts = [int(rng.choice(np.flatnonzero(m))) for m in mask]
+        robot = rb.apply_skeleton(robot, acts)
+    for _ in range(5):
+        robot = rb.apply_attributes(robot, rng.normal(0.0, 0.6, (robot.n_bodies, rb.N_ATTRS)))
+    return robot
+
+
+# -- 1. Gap Crosser terrain ----------------------------------------------------------------------------
+def test_gap_terrain_height_field_matches_t2a_file():
+    t = GAPCROSSER.terrain
+    assert (t.half_x, t.relief, t.base) == T2A_HFIELD_SIZE[0:1] + T2A_HFIELD_SIZE[2:]
+    assert t.copies_x == T2A_HFIELD_X and t.z == T2A_HFIELD_Z
+    red = _image_red()
+    assert red.size == t.ncol == 496
+    want = red / red.max()  # MuJoCo scales the image to [0, 1]
+    got = t.profile()
+    flat = (red == 0) | (red == 246)
+    assert np.abs(got[flat] - want[flat]).max() < 1e-4  # pits and tops (to 0.2 mm)
+    assert np.abs(got - want).max() < 3.0 / 246  # the lips to a 3/246 of the relief (6 mm)
+    # the rows keep the image's spacing (369 rows over 64 m) and put a row line at y = 0
+    assert t.half_y * 2 / (t.nrow - 1) == pytest.approx(2 * T2A_HFIELD_SIZE[1] / 368)
+    assert t.nrow % 2 == 1
+
+
+def test_gap_terrain_profile_matches_t2a_geometry():
+    t = GAPCROSSER.terrain
+    assert t.x_start == pytest.approx(T2A_HFIELD_X[0] - T2A_HFIELD_SIZE[0])  # -15
+    assert t.x_end == pytest.approx(T2A_HFIELD_X[1] + T2A_HFIELD_SIZE[0])  # 81
+    assert (t.bottom, t.top) == (T2A_HFIELD_Z, T2A_HFIELD_Z + T2A_HFIELD_SIZE[2])  # -1.5, 0.5
+    for level, want in ((t.top - 1e-3, T2A_LIP_GAPS), (-0.5, T2A_MID_GAPS), (t.bottom + 1e-3, T2A_BOTTOM_GAPS)):
+        got = [(a, b - a) for a, b in t.gaps(level) if a > 0]
+        assert len(got) == len(want)
+        np.testing.assert_allclose(np.array(got), np.array(want), atol=0.012)
+    lip = [w for _, w in T2A_LIP_GAPS]
+    assert min(lip) > 1.09 and max(lip) < 1.30  # "about 1.16-1.29 m wide at the lip"
+    assert T2A_LIP_GAPS[0][0] == pytest.approx(0.78, abs=0.01)  # the first lip ahead of the start
+
+
+def test_gap_terrain_model_has_ground_where_the_profile_says():
+    m = build_model(rb.seed_robot(GAPCROSSER), GAPCROSSER)
+    d = _terrain_only(m)
+    for x, want in T2A_RAY_HEIGHTS:
+        got = _ray_height(m, d, x)
+        if want is None:
+            assert got is None, x
+        else:
+            assert got == pytest.approx(want, abs=0.02), x
+    t = GAPCROSSER.terrain
+    xs = np.linspace(t.x_start + 0.01, t.x_end - 0.01, 1500)
+    got = np.array([_ray_height(m, d, x, y) for x in xs for y in (0.013, -0.4)]).reshape(-1, 2)
+    np.testing.assert_allclose(got[:, 0], t.height(xs), atol=1e-6)
+    np.testing.assert_allclose(got[:, 1], t.height(xs), atol=1e-6)
+
+
+def test_gap_start_and_phase_fit_the_terrain():
+    t = GAPCROSSER.terrain
+    # the robot starts on the ground, 0.77 m before the first lip, as in Transform2Act
+    assert t.height(np.array([0.0]))[0] == t.top
+    first = next(a for a, _ in t.gaps() if a > 0)
+    assert first == pytest.approx(T2A_LIP_GAPS[0][0], abs=0.01)
+    # the seed needs no raise: its foot (z 0.55) is above the ground
+    env = RobotEnv("gapcrosser", 1)
+    env.reset([0], [rb.seed_robot("gapcrosser")], [0])
+    assert abs(env.slot_data(0)[1].qpos[1] - T2A_ROOT_Z) <= T2A_PLANAR_NOISE
+    # the phase is Transform2Act's x / 3.2 - int(x / 3.2), also behind the start
+    assert GAPCROSSER.phase_period == T2A_PHASE_PERIOD
+    for x in (-4.1, -0.002, 0.0, 0.001, 1.5, 7.0, 40.3):
+        env.reset([0], [rb.seed_robot("gapcrosser")], [0])
+        model, data = env.slot_data(0)
+        data.qpos[0] = x
+        env.step([0], np.zeros((1, env.max_nodes)))
+        xq = float(data.qpos[0])
+        phase = env.observe([0])["nodes"][0, :2, 4]
+        np.testing.assert_allclose(phase, xq / T2A_PHASE_PERIOD - int(xq / T2A_PHASE_PERIOD), atol=1e-6)
