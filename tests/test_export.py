@@ -81,12 +81,14 @@ def test_exported_mjcf_loads_alone_and_matches_the_model(name, tmp_path):
         assert mujoco.mj_name2id(got, mujoco.mjtObj.mjOBJ_GEOM, "terrain1") >= 0
         np.testing.assert_allclose(got.hfield_data, want.hfield_data)
 
-    # the "start" keyframe: planar robots start clear of the ground
+    # the "start" keyframe: robots raised at reset (Gap Crosser) start clear of the ground
     assert got.nkey == 1
     mujoco.mj_resetDataKeyframe(got, dg, 0)
     mujoco.mj_forward(got, dg)
-    if SPECS[name].plane == "xz":
+    if SPECS[name].reset_raise_until_free:
         assert not (got.geom_bodyid[dg.contact.geom[: dg.ncon]] == 0).any()
+    else:
+        np.testing.assert_allclose(dg.qpos, got.qpos0)
 
 
 def test_exported_mjcf_round_trips(tmp_path):

@@ -285,8 +285,12 @@ def test_truncation_with_a_small_limit(name):
         assert (r.truncated == (t == 2)).all()
 
 
-def test_reset_raises_planar_robots_off_the_ground():
-    for name in ("locomotion2d", "gapcrosser"):
+def test_reset_raises_gap_crosser_robots_off_the_ground():
+    # 2D Locomotion starts where qpos0 puts the root, as Transform2Act's hopper (no raise)
+    env = RobotEnv("locomotion2d", 1)
+    env.reset([0], [full_down("locomotion2d")], [3])
+    assert abs(env.slot_data(0)[1].qpos[1] - 1.25) <= 0.005
+    for name in ("gapcrosser",):
         r = full_down(name)  # limbs reach to z -0.35 at qpos0
         env = RobotEnv(name, 1)
         env.reset([0], [r], [3])

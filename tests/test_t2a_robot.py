@@ -190,3 +190,44 @@ def test_gap_start_and_phase_fit_the_terrain():
         xq = float(data.qpos[0])
         phase = env.observe([0])["nodes"][0, :2, 4]
         np.testing.assert_allclose(phase, xq / T2A_PHASE_PERIOD - int(xq / T2A_PHASE_PERIOD), atol=1e-6)
+
+
+# -- 3. reset ----------------------------------------------------------------------------------------
+def _touches_ground(model: mujoco.MjModel, data: mujoco.MjData) -> bool:
+    return bool((model.geom_bodyid[data.contact.geom[: data.ncon]] == 0).any())
+
+
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_initial_root_height_follows_t2a(name):
+    designs = [rb.seed_robot(name), _grown(name, 1), _grown(name, 2)]
+    if SPECS[name].plane == "xz":
+        designs.append(_reaching_down(name))
+    env = RobotEnv(name, len(designs))
+    env.reset(list(range(len(designs))), designs, list(range(11, 11 + len(designs))))
+    for slot in range(len(designs)):
+        sim = env.slot_data(slot)
+        assert sim is not None, env.slot_error(slot)
+        model, data = sim
+        q = data.qpos
+        if name == "locomotion2d":  # hopper: no raise, the root at 1.25 plus the noise
+            assert abs(q[1] - T2A_ROOT_Z) <= T2A_PLANAR_NOISE
+        elif name == "gapcrosser":  # raised in 0.05 steps until clear of the ground
+            k = round((q[1] - T2A_ROOT_Z) / T2A_GAP_RAISE)
+            assert k >= 0 and abs(q[1] - T2A_ROOT_Z - k * T2A_GAP_RAISE) <= T2A_PLANAR_NOISE + 1e-9
+            assert not _touches_ground(model, data)
+            if k:
+                d2 = mujoco.MjData(model)
+                d2.qpos[:] = q
+                d2.qpos[1] -= T2A_GAP_RAISE
+                mujoco.mj_forward(model, d2)
+                assert _touches_ground(model, d2)
+        elif name == "locomotion3d":  # ant: root z 0.4 after the noise
+            assert q[2] == T2A_ANT_ROOT_Z
+            assert np.abs(q[:2] - model.qpos0[:2]).max() <= T2A_WIDE_NOISE
+        else:  # swimmer: the noise only
+            assert np.abs(q - model.qpos0).max() <= T2A_WIDE_NOISE
+            assert np.abs(data.qvel).max() <= T2A_WIDE_NOISE
+    if SPECS[name].plane == "xz":  # the last design reaches below the ground at qpos0
+        assert rb.body_starts(designs[-1])[:, 2].min() < 0.0
+        if name == "gapcrosser":
+            assert env.slot_data(len(designs) - 1)[1].qpos[1] > T2A_ROOT_Z + 1.0

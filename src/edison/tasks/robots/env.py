@@ -59,12 +59,13 @@ Reset
 -----
 ``qpos = qpos0 + U(-r, r)``, ``qvel = U(-r, r)`` with ``r = spec.reset_noise`` from
 ``numpy.random.default_rng(seed)``; 3D: the root height is then set to ``spec.reset_root_z`` and
-the root quaternion renormalised. Robots of both ``"xz"`` tasks (not only Gap Crosser, whose
-spec sets ``reset_raise_until_free``) are then raised in steps of ``spec.reset_raise_step`` until
-no robot geom touches a ground geom (a geom of the world body; contacts within the margin count);
-a design grown downwards would otherwise start inside the floor. Robot geoms touching each other
-do not stop the raise. Robots are only raised, never lowered: the seed's limb tip starts 0.55 m
-above the floor of 2D Locomotion, and the seed drops.
+the root quaternion renormalised. Where the spec sets ``reset_raise_until_free`` (Gap Crosser),
+the robot is then raised in steps of ``spec.reset_raise_step`` until no robot geom touches a
+ground geom (a geom of the world body; contacts within the margin count); robot geoms touching
+each other do not stop the raise, and robots are only raised, never lowered. Every other task
+starts its root where ``qpos0`` and the noise put it, whatever the design: 2D Locomotion's root at
+z 1.25 (a design grown below the floor starts inside it and is pushed out by the contacts), as
+Transform2Act's hopper does (``env_init_height`` is off).
 
 Self-contacts
 -------------
@@ -451,7 +452,7 @@ class RobotEnv(ControlEnv):
             qpos[3:7] /= np.linalg.norm(qpos[3:7])
         data.qpos[:] = qpos
         data.qvel[:] = qvel
-        if s.plane == "xz" and s.contacts:
+        if s.reset_raise_until_free:
             raise_until_free(model, data, 1, s.reset_raise_step)
         else:
             mujoco.mj_forward(model, data)

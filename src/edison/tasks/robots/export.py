@@ -152,14 +152,15 @@ def _num(x: float) -> str:
 def start_qpos(model: mujoco.MjModel, spec: RobotSpec) -> np.ndarray:
     """The pose an episode of the training environment starts from, before its reset noise.
 
-    ``qpos0``; 3D: the root at ``spec.reset_root_z``; planar robots with contacts: raised in
-    steps of ``spec.reset_raise_step`` until no robot geom touches the ground.
+    ``qpos0``; 3D: the root at ``spec.reset_root_z``; where ``spec.reset_raise_until_free``
+    (Gap Crosser): raised in steps of ``spec.reset_raise_step`` until no robot geom touches the
+    ground.
     """
     data = mujoco.MjData(model)
     data.qpos[:] = model.qpos0
     if spec.plane == "3d" and spec.reset_root_z is not None:
         data.qpos[2] = spec.reset_root_z
-    if spec.plane == "xz" and spec.contacts:
+    if spec.reset_raise_until_free:
         raise_until_free(model, data, 1, spec.reset_raise_step)
     return data.qpos.copy()
 

@@ -248,10 +248,12 @@ class RobotSpec:
     max_height: float | None = None
     max_root_angle_deg: float | None = None
     max_tilt_deg: float | None = None
-    terminate_nonfinite: bool = True
     reset_noise: float = 0.005  # U(-r, r) added to qpos0 and to the zero qvel
     reset_root_z: float | None = None  # 3D: root height set after the noise
-    reset_raise_until_free: bool = False  # Gap: raise the root until no contact with the ground
+    # Gap: raise the root in steps of reset_raise_step until no robot geom touches the ground
+    # (Transform2Act's gap.py); every other task starts where qpos0 and the noise put it (its
+    # hopper.py raises only with env_init_height, which is off).
+    reset_raise_until_free: bool = False
     reset_raise_step: float = 0.05
     alive_bonus: float = 0.0
     ctrl_cost: float = 0.0

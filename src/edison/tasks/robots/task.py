@@ -215,7 +215,7 @@ class RobotTask(DesignTask):
     def _render_mujoco(self, design: rb.Robot) -> np.ndarray:
         model = mujoco.MjModel.from_xml_string(robot_model_xml(design, self.spec))
         data = mujoco.MjData(model)
-        if self.spec.plane == "xz":
+        if self.spec.reset_raise_until_free:
             raise_until_free(model, data, 1, self.spec.reset_raise_step)
         else:
             mujoco.mj_forward(model, data)
@@ -289,8 +289,9 @@ def draw_robot(robot: rb.Robot, height: int = RENDER_HEIGHT, width: int = RENDER
     p0, p1, radius, depth = _capsules(robot)
     joints = rb.body_starts(robot)
     ground = 0.0
-    if spec.plane == "xz":  # raised off the ground as at a reset
+    if spec.plane == "xz":
         ground = spec.terrain.top if spec.terrain is not None else 0.0
+    if spec.plane == "xz" and spec.reset_raise_until_free:  # raised off the ground as at a reset
         low = float(np.minimum(p0[:, 2], p1[:, 2]).min() - radius.max(initial=0.0))
         step = spec.reset_raise_step
         lift = step * math.ceil((ground - low) / step - 1e-9) if low < ground else 0.0
