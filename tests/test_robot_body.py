@@ -243,7 +243,10 @@ def test_3d_child_geometry_and_axes():
         np.testing.assert_allclose(d.xpos[i + 1], starts[i], atol=1e-9)
         assert bones[i, 2] == 0.0
         axis = hinge_axes(robot)[i]
-        assert abs(axis @ bones[i]) < 1e-12 and axis[2] == 0.0 and math.isclose(np.linalg.norm(axis), 1.0)
+        assert axis[2] == 0.0 and math.isclose(np.linalg.norm(axis), 1.0)
+        if p:  # a child keeps its parent's axis (here its bone is a copy too, so still across it)
+            np.testing.assert_array_equal(axis, hinge_axes(robot)[p])
+        assert abs(axis @ bones[i]) < 1e-6
     depth2 = [i for i, b in enumerate(robot.bodies) if b.depth == 2]
     assert len(depth2) == 4
     for i in depth2:

@@ -76,6 +76,19 @@ T2A_GAP_RAISE = 0.05
 # root z is then set to 0.4 (env_specs init_height, default True)
 T2A_WIDE_NOISE = 0.1
 T2A_ANT_ROOT_Z = 0.4
+# Seed hinge axes of the limbs, in the order of the seed files' bodies 1, 2, ...:
+# assets/mujoco_envs/ant.xml, lines 21, 25, 29, 33; hopper.xml line 24 and gap.xml line 25; swimmer.xml line 23.
+T2A_SEED_AXES = {
+    "locomotion3d": (
+        (-0.707107, 0.707107, 0.0), (-0.707107, -0.707107, 0.0), (0.707107, -0.707107, 0.0), (0.707107, 0.707107, 0.0),
+    ),
+    "locomotion2d": ((0.0, -1.0, 0.0),),
+    "gapcrosser": ((0.0, -1.0, 0.0),),
+    "swimmer": ((0.0, 0.0, 1.0),),
+}
+# khrylib/robot/xml_robot.py, lines 519-524: a new child is a deep copy of its parent's body node (joint
+# included); line 57 reads the joint's axis from that node, and no config tunes it (design_opt/cfg/*.yml:
+# joint_params: {}), so every body keeps the axis of the seed limb it grew from.
 
 
 def _image_red() -> np.ndarray:
@@ -231,3 +244,43 @@ def test_initial_root_height_follows_t2a(name):
         assert rb.body_starts(designs[-1])[:, 2].min() < 0.0
         if name == "gapcrosser":
             assert env.slot_data(len(designs) - 1)[1].qpos[1] > T2A_ROOT_Z + 1.0
+
+
+# -- 2. hinge axes -------------------------------------------------------------------------------------
+def _t2a_axes(robot: rb.Robot) -> np.ndarray:
+    """Transform2Act's rule: each body's axis is its seed limb's (walk up to the root's child)."""
+    seed = np.array(T2A_SEED_AXES[robot.spec_name])
+    seed = seed / np.linalg.norm(seed, axis=1, keepdims=True)  # MuJoCo normalises the axis
+    out = np.zeros((robot.n_bodies, 3))
+    for i in range(1, robot.n_bodies):
+        j = i
+        while robot.bodies[j].parent != 0:
+            j = robot.bodies[j].parent
+        out[i] = seed[robot.children[0].index(j)]
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_hinge_axes_follow_t2a(name):
+    spec = SPECS[name]
+    robots = [rb.seed_robot(name)]
+    robot = rb.seed_robot(name)
+    rng = np.random.default_rng(5)
+    for _ in range(3):  # children added everywhere allowed, then attributes changed
+        robot = rb.apply_skeleton(robot, rb.skeleton_mask(robot)[:, rb.ADD].astype(np.int64))
+        robots.append(robot)
+        robot = rb.apply_attributes(robot, rng.normal(0.0, 0.7, (robot.n_bodies, rb.N_ATTRS)))
+        robots.append(robot)
+    robots += [_grown(name, 3), _grown(name, 4)]
+    for r in robots:
+        want = _t2a_axes(r)
+        np.testing.assert_allclose(rb.hinge_axes(r), want, atol=1e-12)
+        m = build_model(r, spec)
+        for i in range(1, r.n_bodies):
+            got = m.jnt_axis[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"j{i}")]
+            np.testing.assert_allclose(got, want[i], atol=1e-9)
+    if name == "locomotion3d":  # after attribute changes the axis is no longer across the bone
+        bones = rb.bone_vectors(robots[-1])
+        axes = rb.hinge_axes(robots[-1])
+        assert np.abs(np.einsum("ij,ij->i", axes[1:], bones[1:])).max() > 0.05
+

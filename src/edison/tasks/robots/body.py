@@ -52,7 +52,7 @@ Design moves
   (the root never adds); a body may be removed if it is a leaf at depth ``>= 2`` (the seed's
   depth-1 limbs stay). All bodies act at once on the robot as it was at the start of the step;
   bodies added in a step act from the next step on. A new child copies its parent's five
-  attributes and starts at the parent's bone end.
+  attributes and its hinge axis, and starts at the parent's bone end.
 * Attributes (:func:`apply_attributes`), five continuous values per body, as described above.
 """
 
@@ -117,7 +117,7 @@ NOOP, ADD, REMOVE = 0, 1, 2
 SKELETON_ACTIONS = ("no-op", "add child", "remove")
 
 #: Bones shorter than this get a sphere of the body's radius instead of a capsule (MuJoCo
-#: rejects capsules whose end points nearly coincide), and in 3D a fixed hinge axis (y).
+#: rejects capsules whose end points nearly coincide).
 MIN_BONE_LENGTH = 1e-4
 
 _HALF_PI = 0.5 * math.pi
@@ -474,25 +474,35 @@ def body_starts(robot: Robot, spec: RobotSpec | None = None) -> np.ndarray:
     return starts
 
 
-def hinge_axes(robot: Robot, spec: RobotSpec | None = None) -> np.ndarray:
-    """``float64 [n_bodies, 3]``: the hinge axis of each non-root body (row 0 is zero).
+@lru_cache(maxsize=None)
+def _seed_axes(spec: RobotSpec) -> np.ndarray:
+    """``float64 [n_root_children, 3]``: the unit hinge axes of the seed's limbs, in order."""
+    if any(b.parent > 0 for b in spec.seed):
+        raise NotImplementedError("hinge axes are derived for seeds whose limbs all hang from the root")
+    axes = np.array([b.axis for b in spec.seed if b.parent == 0], dtype=np.float64).reshape(-1, 3)
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    axes.setflags(write=False)
+    return axes
 
-    ``"xz"``: y; ``"xy"``: z; ``"3d"``: horizontal and perpendicular to the bone,
-    ``normalise(-b_y, b_x, 0)`` (the seed's legs get exactly the reference's axes), or y for a
-    bone shorter than :data:`MIN_BONE_LENGTH`.
+
+def hinge_axes(robot: Robot, spec: RobotSpec | None = None) -> np.ndarray:
+    """``float64 [n_bodies, 3]``: the unit hinge axis of each non-root body (row 0 is zero).
+
+    As in the reference, where a new body is a copy of its parent's and the axis is never
+    recomputed: every body has the axis of the seed limb it grew from (its depth-1 ancestor,
+    the root's ``k``-th child being the seed's ``k``-th limb), whatever the bones became.
+    ``"xz"``: -y; ``"xy"``: z; ``"3d"``: the seed leg's diagonal axis. Derived from the tree, so
+    the axis is no design state of its own.
     """
     s = robot.spec if spec is None else spec
+    seed = _seed_axes(s)
     axes = np.zeros((robot.n_bodies, 3), dtype=np.float64)
-    if s.plane == "xz":
-        axes[1:, 1] = 1.0
-    elif s.plane == "xy":
-        axes[1:, 2] = 1.0
-    else:
-        bones = bone_vectors(robot, s)
-        for i in range(1, robot.n_bodies):
-            bx, by = bones[i, 0], bones[i, 1]
-            norm = math.hypot(bx, by)
-            axes[i] = (-by / norm, bx / norm, 0.0) if norm >= MIN_BONE_LENGTH else (0.0, 1.0, 0.0)
+    limb = [-1] * robot.n_bodies
+    root_kids = robot.children[0]
+    for i in range(1, robot.n_bodies):
+        p = robot.bodies[i].parent
+        limb[i] = root_kids.index(i) if p == 0 else limb[p]
+        axes[i] = seed[limb[i]]
     return axes
 
 

@@ -50,6 +50,8 @@ class SeedBody:
     ``offset`` is the in-plane bone vector from the body's start to its end (components in the
     task's plane: (x, z) for ``"xz"``, (x, y) otherwise). Attributes a body does not use are
     ``None`` (the root's gear: the root has no motor; every attribute of the 3D root sphere).
+    ``axis`` is the hinge axis (``None`` for the root), as the reference's seed file writes it;
+    every body later grown from this one keeps it (see :func:`~edison.tasks.robots.body.hinge_axes`).
     """
 
     parent: int
@@ -57,6 +59,7 @@ class SeedBody:
     radius: float | None
     ext_start: float | None
     gear: float | None
+    axis: tuple[float, float, float] | None = None
 
 
 # Matplotlib's "Greens" colour map, red channel, at its nine stops 0, 1/8, ..., 1 (0-255). Transform2Act's
@@ -276,10 +279,11 @@ class RobotSpec:
 
 
 # The 2D hopper-like seed: root at z 1.25 whose bone runs down to z 1.05 with a 0.2 overhang
-# (the torso capsule 1.45 -> 1.05), and one limb 1.05 -> 0.6; both radius 0.05, limb gear 200.
+# (the torso capsule 1.45 -> 1.05), and one limb 1.05 -> 0.6; both radius 0.05, limb gear 200,
+# limb hinge about -y (the reference's hopper.xml and gap.xml: axis "0 -1 0").
 _XZ_SEED = (
     SeedBody(parent=-1, offset=(0.0, -0.2), radius=0.05, ext_start=0.2, gear=None),
-    SeedBody(parent=0, offset=(0.0, -0.45), radius=0.05, ext_start=0.0, gear=200.0),
+    SeedBody(parent=0, offset=(0.0, -0.45), radius=0.05, ext_start=0.0, gear=200.0, axis=(0.0, -1.0, 0.0)),
 )
 
 LOCOMOTION2D = RobotSpec(
@@ -339,13 +343,14 @@ SWIMMER = RobotSpec(
     root_pos=(0.0, 0.0, 0.0),
     seed=(
         SeedBody(parent=-1, offset=(0.0, -1.0), radius=0.08, ext_start=0.0, gear=None),
-        SeedBody(parent=0, offset=(0.0, -1.0), radius=0.08, ext_start=0.0, gear=150.0),
+        SeedBody(parent=0, offset=(0.0, -1.0), radius=0.08, ext_start=0.0, gear=150.0, axis=(0.0, 0.0, 1.0)),
     ),
     reset_noise=0.1,
     ctrl_cost=1e-4,
 )
 
 _LEG = 0.4
+_AX = 0.707107  # the reference's ant.xml writes the legs' hinge axes with six decimals
 LOCOMOTION3D = RobotSpec(
     name="locomotion3d",
     plane="3d",
@@ -368,16 +373,16 @@ LOCOMOTION3D = RobotSpec(
     limb_friction=1.0,
     seed_description=(
         "root sphere r 0.25 (free joint), density 5; four legs, capsules from the centre to "
-        "(+/-0.4, +/-0.4, 0), r 0.08, horizontal hinges perpendicular to the leg, range "
-        "+/-30 deg, gear 150; no self-collision"
+        "(+/-0.4, +/-0.4, 0), r 0.08, horizontal hinges perpendicular to the leg (every body "
+        "grown from a leg keeps its axis), range +/-30 deg, gear 150; no self-collision"
     ),
     root_pos=(0.0, 0.0, 0.4),
     seed=(
         SeedBody(parent=-1, offset=None, radius=None, ext_start=None, gear=None),
-        SeedBody(parent=0, offset=(_LEG, _LEG), radius=0.08, ext_start=0.0, gear=150.0),
-        SeedBody(parent=0, offset=(-_LEG, _LEG), radius=0.08, ext_start=0.0, gear=150.0),
-        SeedBody(parent=0, offset=(-_LEG, -_LEG), radius=0.08, ext_start=0.0, gear=150.0),
-        SeedBody(parent=0, offset=(_LEG, -_LEG), radius=0.08, ext_start=0.0, gear=150.0),
+        SeedBody(parent=0, offset=(_LEG, _LEG), radius=0.08, ext_start=0.0, gear=150.0, axis=(-_AX, _AX, 0.0)),
+        SeedBody(parent=0, offset=(-_LEG, _LEG), radius=0.08, ext_start=0.0, gear=150.0, axis=(-_AX, -_AX, 0.0)),
+        SeedBody(parent=0, offset=(-_LEG, -_LEG), radius=0.08, ext_start=0.0, gear=150.0, axis=(_AX, -_AX, 0.0)),
+        SeedBody(parent=0, offset=(_LEG, -_LEG), radius=0.08, ext_start=0.0, gear=150.0, axis=(_AX, _AX, 0.0)),
     ),
     root_sphere_radius=0.25,
     min_height=0.0,
