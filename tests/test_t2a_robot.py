@@ -284,3 +284,138 @@ def test_hinge_axes_follow_t2a(name):
         axes = rb.hinge_axes(robots[-1])
         assert np.abs(np.einsum("ij,ij->i", axes[1:], bones[1:])).max() > 0.05
 
+
+
+# -- 10. pictures --------------------------------------------------------------------------------------
+# Rendering runs in a fresh interpreter (as in test_show.py): MuJoCo cannot make a render context in a
+# process where one already failed.
+PICTURE_SCRIPT = r"""
+import json, math, sys
+import numpy as np
+import mujoco
+from edison.tasks.robots import body as rb
+from edison.tasks.robots.env import RobotEnv, frame_view, raise_until_free, robot_model_xml
+from edison.tasks.robots.task import RENDER_HEIGHT, RENDER_WIDTH, RobotTask, _gl_state
+
+H, W = RENDER_HEIGHT, RENDER_WIDTH
+
+def big(name):
+    rng = np.random.default_rng(7)
+    r = rb.seed_robot(name)
+    for _ in range(5):
+        r = rb.apply_skeleton(r, rb.skeleton_mask(r)[:, rb.ADD].astype(np.int64))
+    return rb.apply_attributes(r, rng.normal(0.0, 0.8, (r.n_bodies, rb.N_ATTRS)))
+
+def robot_pixels(model, data, camera):
+    with mujoco.Renderer(model, H, W) as r:
+        r.enable_segmentation_rendering()
+        r.update_scene(data, camera=camera)
+        seg = r.render()
+    geom = (seg[:, :, 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & (seg[:, :, 0] >= 0)
+    ids = np.where(geom, seg[:, :, 0], 0)
+    robot = geom & (model.geom_bodyid[ids] != 0)
+    border = robot[0].any() or robot[-1].any() or robot[:, 0].any() or robot[:, -1].any()
+    return int(robot.sum()), bool(border), int(len(np.unique(ids[robot])))
+
+def free(lookat, distance, az, el):
+    c = mujoco.MjvCamera()
+    c.type = mujoco.mjtCamera.mjCAMERA_FREE
+    c.lookat[:] = lookat
+    c.distance, c.azimuth, c.elevation = distance, az, el
+    return c
+
+out = {}
+for name in ("gapcrosser", "locomotion2d", "locomotion3d", "swimmer"):
+    task = RobotTask(name, render="mujoco")
+    r = big(name)
+    img = task.render_design(r)  # the design picture itself, and its pose and camera here
+    model = mujoco.MjModel.from_xml_string(robot_model_xml(r, task.spec))
+    data = mujoco.MjData(model)
+    if task.spec.reset_raise_until_free:
+        raise_until_free(model, data, 1, task.spec.reset_raise_step)
+    else:
+        mujoco.mj_forward(model, data)
+    pic = robot_pixels(model, data, free(*frame_view(model, data, task.spec, W / H)))
+    env = RobotEnv(name, 1)
+    env.reset([0], [r], [0])
+    rng = np.random.default_rng(0)
+    shows = []
+    for t in range(30):  # the animation's camera follows the robot
+        cam = mujoco.MjvCamera()
+        env.frame_camera(0, cam, W / H)
+        if t % 10 == 0:
+            shows.append(robot_pixels(*env.slot_data(0), cam))
+        res = env.step([0], rng.uniform(-1, 1, (1, env.max_nodes)))
+        if res.terminated[0] or res.truncated[0]:
+            break
+    out[name] = {"bodies": r.n_bodies, "picture": pic, "show": shows, "shape": list(img.shape)}
+
+# a known scene: the Gap Crosser seed on Transform2Act's ground, its first gap at x 0.774 .. 2.067
+task = RobotTask("gapcrosser", render="mujoco")
+seed = rb.seed_robot("gapcrosser")
+img = task.render_design(seed).astype(np.float64)
+model = mujoco.MjModel.from_xml_string(robot_model_xml(seed, task.spec))
+data = mujoco.MjData(model)
+mujoco.mj_forward(model, data)
+lookat, dist, az, el = frame_view(model, data, task.spec, W / H)
+with mujoco.Renderer(model, H, W) as rr:
+    rr.enable_depth_rendering()
+    rr.update_scene(data, camera=free(lookat, dist, az, el))
+    depth = rr.render()
+a, e = math.radians(az), math.radians(el)
+fwd = np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
+right = np.array([math.sin(a), -math.cos(a), 0.0])
+up = np.cross(right, fwd)
+ty = math.tan(math.radians(model.vis.global_.fovy) / 2)
+tx = ty * W / H
+cam = lookat - dist * fwd
+def pixel(p):
+    d = np.asarray(p) - cam
+    z = d @ fwd
+    u = W / 2 + (d @ right) / z / tx * W / 2
+    v = H / 2 - (d @ up) / z / ty * H / 2
+    return int(v), int(u), float(z)
+points = {}
+for label, x in (("ground", 0.4), ("gap", 1.42), ("ground_after", 2.6)):
+    v, u, z = pixel([x, 0.0, 0.5])
+    points[label] = {"inside": bool(0 <= v < H and 0 <= u < W), "depth": float(depth[v, u]), "z": z,
+                     "brightness": float(img[max(v - 1, 0) : v + 2, max(u - 1, 0) : u + 2].mean())}
+out["gap_scene"] = points
+out["gl"] = _gl_state["broken"]
+print(json.dumps(out))
+"""
+
+
+def _run_pictures() -> dict:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ)
+    env.setdefault("MUJOCO_GL", "egl")
+    proc = subprocess.run([sys.executable, "-c", PICTURE_SCRIPT], capture_output=True, text=True, env=env, timeout=600)
+    if proc.returncode != 0:
+        if "OpenGL" in proc.stderr or "EGL" in proc.stderr or "GL" in proc.stderr.splitlines()[-1]:
+            pytest.skip(f"no MuJoCo offscreen rendering here: {proc.stderr.splitlines()[-1]}")
+        raise AssertionError(proc.stderr)
+    return json.loads(proc.stdout.splitlines()[-1])
+
+
+def test_pictures_frame_grown_robots_and_show_a_gap():
+    out = _run_pictures()
+    for name in ("gapcrosser", "locomotion2d", "locomotion3d", "swimmer"):
+        o = out[name]
+        assert o["shape"] == [240, 320, 3]
+        n_pixels, on_border, n_geoms = o["picture"]
+        # a fully grown design: every body in the design picture, none cut by the frame
+        assert on_border is False and n_geoms >= 0.8 * o["bodies"] and n_pixels > 500, (name, o)
+        for n_pixels, on_border, _ in o["show"]:  # the animation follows the robot
+            assert on_border is False and n_pixels > 200, (name, o)
+    gap = out["gap_scene"]
+    assert all(p["inside"] for p in gap.values())
+    # on the ground the view ray stops at the top surface; at the gap it goes on into the pit
+    for label in ("ground", "ground_after"):
+        assert gap[label]["depth"] == pytest.approx(gap[label]["z"], rel=0.03)
+    assert gap["gap"]["depth"] > gap["gap"]["z"] + 0.5
+    assert gap["gap"]["brightness"] < min(gap["ground"]["brightness"], gap["ground_after"]["brightness"])  # a dark pit

@@ -35,8 +35,10 @@ Frames come from the first of these the control env offers:
 
 1. ``env.render_frame(slot) -> uint8 [H, W, 3]``: a task's own frame renderer;
 2. ``env.slot_data(slot) -> (mujoco.MjModel, mujoco.MjData)`` (the robot tasks): an offscreen
-   MuJoCo render of slot 0 after each step, ``size`` pixels, from the model's camera ``track``
-   (which follows the robot) or MuJoCo's default free camera where there is none;
+   MuJoCo render of slot 0 after each step, ``size`` pixels, from a free camera the env points
+   with ``env.frame_camera(slot, camera, aspect)`` where it has that method (the robot tasks
+   frame the robot and its ground, and follow the robot), else from the model's camera ``track``
+   or MuJoCo's default free camera where there is none;
 3. ``env.board``, bool ``[num_envs, H, W]`` with row 0 at the bottom (Tetris): the board drawn
    under the task's picture of the design, the piece placed by the step in its block's colour;
 4. ``env.built`` and ``env.target``, bool ``[num_envs, S * S]`` with ``env.size = S`` (pattern):
@@ -192,6 +194,7 @@ class _MujocoCamera:
         self.rect = mujoco.MjrRect(0, 0, width, height)
         self.option = mujoco.MjvOption()
         self._models: dict[int, tuple[Any, Any, Any, Any]] = {}  # id(model): (model, scene, camera, MjrContext)
+        self._free = mujoco.MjvCamera()
 
     def _prepare(self, model: Any) -> tuple[Any, Any, Any, Any]:
         hit = self._models.get(id(model))
@@ -219,10 +222,14 @@ class _MujocoCamera:
         self._models[id(model)] = entry
         return entry
 
-    def render(self, model: Any, data: Any) -> np.ndarray:
-        """``uint8 [height, width, 3]`` of ``data``'s current state."""
+    def render(self, model: Any, data: Any, frame: Callable[[Any, float], None] | None = None) -> np.ndarray:
+        """``uint8 [height, width, 3]`` of ``data``'s current state; ``frame(camera, aspect)``,
+        where given, points a free camera instead of the model's own."""
         mj = self.mj
         model, scene, camera, con = self._prepare(model)
+        if frame is not None:
+            camera = self._free
+            frame(camera, self.width / self.height)
         rgb = np.empty((self.height, self.width, 3), dtype=np.uint8)
         try:
             self.gl.make_current()
@@ -346,7 +353,13 @@ class _MujocoFrames(_Frames):
         if sim is None:
             why = env.slot_error(0) if hasattr(env, "slot_error") else "no simulation"
             raise MujocoUnavailable(f"the design has no simulation to render ({why})")
-        return self.camera.render(*sim)
+        return self.camera.render(*sim, frame=_framer(env, 0))
+
+
+def _framer(env: Any, slot: int) -> Callable[[Any, float], None] | None:
+    """``env.frame_camera`` bound to ``slot``, or ``None`` where the env has none."""
+    f = getattr(env, "frame_camera", None)
+    return (lambda camera, aspect: f(slot, camera, aspect)) if callable(f) else None
 
 
 class _BoardFrames(_Frames):
@@ -595,7 +608,7 @@ def show_run(
                     notes.append(f"design {k}: render_design (it does not build: {why})")
                 else:
                     try:
-                        img = get_camera().render(*sim)
+                        img = get_camera().render(*sim, frame=_framer(env, 0))
                         result["pictures"] = f"mujoco/{camera[0].backend}"
                     except MujocoUnavailable as err:
                         gl_error[:1] = [str(err)]

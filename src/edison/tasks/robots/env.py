@@ -113,6 +113,7 @@ __all__ = [
     "DesignGraph",
     "RobotEnv",
     "design_graph",
+    "frame_view",
     "graph_observation",
     "raise_until_free",
     "robot_model_xml",
@@ -233,6 +234,68 @@ def raise_until_free(model: mujoco.MjModel, data: mujoco.MjData, z_index: int, s
     return k
 
 
+# -- pictures ---------------------------------------------------------------------------------------
+#: Free-camera angles of the pictures (degrees): from -y, slightly down for the planar tasks with
+#: gravity, from above for Swimmer, from higher up for 3D.
+VIEW_ANGLES = {"xz": (90.0, -15.0), "xy": (90.0, -89.0), "3d": (90.0, -30.0)}
+_VIEW_MARGIN = 1.12  # the framed box's half extents times this: a margin around the robot
+
+
+def frame_view(
+    model: mujoco.MjModel, data: mujoco.MjData, spec: RobotSpec, aspect: float, reach: bool = False
+) -> tuple[np.ndarray, float, float, float]:
+    """``(lookat, distance, azimuth, elevation)`` of a free camera that frames the robot and its
+    ground in a picture of width / height ``aspect``.
+
+    The framed box holds every robot geom's bounding sphere (``reach``: the cube around the root
+    that holds the robot in any pose, half side the farthest geom's reach from the root; for
+    animations, where limbs swing out) and a strip of the ground under the robot (the floor or the
+    top of the terrain, 0.1 m of it); over the Gap Crosser terrain it is at least one gap period
+    plus the widest gap long, so a whole gap is in every picture. The distance puts every corner
+    of the box inside the frame, with a margin."""
+    robot = model.geom_bodyid != 0
+    centre, radius = data.geom_xpos[robot], model.geom_rbound[robot]
+    lo = (centre - radius[:, None]).min(axis=0)
+    hi = (centre + radius[:, None]).max(axis=0)
+    if reach:
+        root = data.xpos[1]
+        r = float((np.linalg.norm(centre - root, axis=1) + radius).max())
+        lo, hi = root - r, root + r
+        if spec.plane != "xy":  # nothing goes below the ground
+            lo[2] = max(lo[2], (spec.terrain.top if spec.terrain is not None else 0.0) - 0.1)
+    azimuth, elevation = VIEW_ANGLES[spec.plane]
+    if spec.plane != "xy":
+        ground = spec.terrain.top if spec.terrain is not None else 0.0
+        lo[2] = min(lo[2], ground - 0.1)
+    if spec.terrain is not None:
+        span = spec.terrain.period + 1.3
+        mid = (lo[0] + hi[0]) / 2
+        lo[0], hi[0] = min(lo[0], mid - span / 2), max(hi[0], mid + span / 2)
+    lookat = (lo + hi) / 2
+    az, el = math.radians(azimuth), math.radians(elevation)
+    forward = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    right = np.array([math.sin(az), -math.cos(az), 0.0])
+    up = np.cross(right, forward)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    p = (corners - lookat) * _VIEW_MARGIN
+    ty = math.tan(math.radians(float(model.vis.global_.fovy)) / 2)
+    tx = ty * float(aspect)
+    distance = max(
+        float((np.abs(p @ right) / tx - p @ forward).max()),
+        float((np.abs(p @ up) / ty - p @ forward).max()),
+        0.5,
+    )
+    return lookat, distance, azimuth, elevation
+
+
+def _set_camera(camera: mujoco.MjvCamera, lookat: np.ndarray, distance: float, azimuth: float, elevation: float) -> None:
+    camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+    camera.lookat[:] = lookat
+    camera.distance = distance
+    camera.azimuth = azimuth
+    camera.elevation = elevation
+
+
 @dataclass
 class _Compiled:
     """What a slot needs of one design (shared by every slot that runs it)."""
@@ -312,6 +375,7 @@ class RobotEnv(ControlEnv):
         # per slot: (model, data, ctrl view, qpos view, qvel view, state q view, state v view,
         # warning counters view, n bodies) or None
         self._sim: list[tuple | None] = [None] * ne
+        self._views: list[tuple | None] = [None] * ne  # per slot: the framing at the reset state
         self._cache: OrderedDict[Any, _Compiled] = OrderedDict()
 
     # -- compiled designs ------------------------------------------------------------------------
@@ -420,6 +484,7 @@ class RobotEnv(ControlEnv):
         self._state[slot] = 0.0
         self._failed[slot] = c.model is None
         self._errors[slot] = c.error
+        self._views[slot] = None
         if c.model is None:
             self._sim[slot] = None
             return
@@ -588,6 +653,25 @@ class RobotEnv(ControlEnv):
         shows the state of the last reset or step."""
         sim = self._sim[int(slot)]
         return None if sim is None else (sim[0], sim[1])
+
+    def frame_camera(self, slot: int, camera: mujoco.MjvCamera, aspect: float = 4 / 3) -> None:
+        """Point the free ``camera`` at the slot's robot for a picture of width / height
+        ``aspect``: framed as :func:`frame_view` frames the reach of the robot (any pose) at the
+        first call after a reset, then following the root's x (and y in the horizontal tasks) at that distance, so an
+        animation neither zooms nor loses the robot. No-op for a failed design."""
+        sim = self._sim[int(slot)]
+        if sim is None:
+            return
+        model, data = sim[0], sim[1]
+        # the root's x and y (the xz tasks: y 0): the root joints' qpos are world coordinates
+        root = np.array([data.qpos[0], 0.0 if self.spec.plane == "xz" else data.qpos[1], 0.0])
+        view = self._views[int(slot)]
+        if view is None or view[0] != aspect:
+            lookat, distance, az, el = frame_view(model, data, self.spec, aspect, reach=True)
+            view = self._views[int(slot)] = (aspect, lookat - root, distance, az, el)
+        _, offset, distance, az, el = view
+        lookat = offset + root
+        _set_camera(camera, lookat, distance, az, el)
 
     def slot_error(self, slot: int) -> str:
         """Why the slot's design failed ("" if it did not)."""

@@ -17,9 +17,12 @@ Design actions: skeleton int64 ``[B, N]``, attribute float ``[B, N, 5]``; entrie
 nodes (and of inert attributes) are ignored. The control stage is described in
 :mod:`edison.tasks.robots.env`.
 
-Pictures: :meth:`RobotTask.render_design` renders the design with MuJoCo's offscreen renderer
-(``MUJOCO_GL=egl`` or ``osmesa`` on a machine without a display) and falls back to a line drawing of
-the capsules projected on the task's plane (top view for 3D) where rendering is unavailable.
+Pictures: :meth:`RobotTask.render_design` renders the design at its start pose with MuJoCo's
+offscreen renderer (``MUJOCO_GL=egl`` or ``osmesa`` on a machine without a display), from a free
+camera that frames the robot and its ground (:func:`~edison.tasks.robots.env.frame_view`: from the
+side and slightly above for the planar tasks with gravity, a whole gap in view over the Gap
+Crosser terrain), and falls back to a line drawing of the capsules projected on the task's plane
+(top view for 3D) where rendering is unavailable.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from edison.tasks.robots.env import (
     DEPTH_FEATURES,
     N_ATTRS,
     RobotEnv,
+    frame_view,
     graph_observation,
     raise_until_free,
     robot_model_xml,
@@ -222,8 +226,14 @@ class RobotTask(DesignTask):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             renderer = mujoco.Renderer(model, RENDER_HEIGHT, RENDER_WIDTH)
+        camera = mujoco.MjvCamera()
+        camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        lookat, camera.distance, camera.azimuth, camera.elevation = frame_view(
+            model, data, self.spec, RENDER_WIDTH / RENDER_HEIGHT
+        )
+        camera.lookat[:] = lookat
         try:
-            renderer.update_scene(data, camera="track")
+            renderer.update_scene(data, camera=camera)
             img = np.asarray(renderer.render(), dtype=np.uint8)
         finally:
             renderer.close()
