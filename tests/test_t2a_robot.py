@@ -419,3 +419,17 @@ def test_pictures_frame_grown_robots_and_show_a_gap():
         assert gap[label]["depth"] == pytest.approx(gap[label]["z"], rel=0.03)
     assert gap["gap"]["depth"] > gap["gap"]["z"] + 0.5
     assert gap["gap"]["brightness"] < min(gap["ground"]["brightness"], gap["ground_after"]["brightness"])  # a dark pit
+
+
+def test_line_drawing_shows_the_gaps():
+    from edison.tasks.robots.task import _BACKGROUND, _GROUND, draw_robot
+
+    img = draw_robot(rb.seed_robot("gapcrosser"))
+    row = img[-1]  # the bottom row crosses ground and pits
+    ground = (row == _GROUND).all(axis=1)
+    pit = (row == _BACKGROUND).all(axis=1)
+    assert ground.sum() > 50 and pit.sum() > 20
+    # the seed stands on the ground: the column under its foot is ground at the bottom
+    robot = ~(img == _BACKGROUND).all(axis=2) & ~(img == _GROUND).all(axis=2)
+    cols = np.flatnonzero(robot.any(axis=0))
+    assert cols.size and ground[cols].all()

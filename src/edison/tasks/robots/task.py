@@ -294,7 +294,8 @@ def _capsules(robot: rb.Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.n
 def draw_robot(robot: rb.Robot, height: int = RENDER_HEIGHT, width: int = RENDER_WIDTH) -> np.ndarray:
     """``uint8 [height, width, 3]``: the capsules projected on the task's plane (x-z for the
     planar tasks with gravity, x-y for Swimmer and, seen from above, for 3D), coloured by depth,
-    joints dark, with the ground line where it is in view."""
+    joints dark, with the ground where it is in view (over the Gap Crosser terrain its profile,
+    at least a period and a gap long, so a gap shows)."""
     spec = robot.spec
     p0, p1, radius, depth = _capsules(robot)
     joints = rb.body_starts(robot)
@@ -314,7 +315,10 @@ def draw_robot(robot: rb.Robot, height: int = RENDER_HEIGHT, width: int = RENDER
     lo = (pts - r[:, None]).min(axis=0)
     hi = (pts + r[:, None]).max(axis=0)
     if spec.plane == "xz":
-        lo[1] = min(lo[1], ground - 0.05)  # a strip of ground in view
+        lo[1] = min(lo[1], ground - (0.6 if spec.terrain is not None else 0.05))  # a strip of ground
+    if spec.terrain is not None:
+        mid, half = (lo[0] + hi[0]) / 2, (spec.terrain.period + 1.3) / 2
+        lo[0], hi[0] = min(lo[0], mid - half), max(hi[0], mid + half)
     span = np.maximum(hi - lo, 0.2)
     margin = 12
     scale = min((width - 2 * margin) / span[0], (height - 2 * margin) / span[1])
@@ -328,9 +332,12 @@ def draw_robot(robot: rb.Robot, height: int = RENDER_HEIGHT, width: int = RENDER
     img = np.empty((height, width, 3), dtype=np.uint8)
     img[:] = _BACKGROUND
     if spec.plane == "xz":
-        gy = int(round(height / 2 - (ground - centre[1]) * scale))
-        if 0 <= gy < height:
-            img[gy:, :] = _GROUND
+        x = centre[0] + (np.arange(width) + 0.5 - width / 2) / scale
+        z = spec.terrain.height(x) if spec.terrain is not None else np.full(width, ground)
+        with np.errstate(invalid="ignore"):
+            top = np.where(np.isfinite(z), np.round(height / 2 - (z - centre[1]) * scale), height)
+        below = np.arange(height)[:, None] >= np.clip(top, 0, height)[None, :]
+        img[below] = _GROUND
     rows, cols = np.mgrid[0:height, 0:width]
     pix = np.stack([cols + 0.5, rows + 0.5], axis=-1).astype(np.float64)
 
