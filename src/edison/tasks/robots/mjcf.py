@@ -27,6 +27,7 @@ Layout of a compiled model (names are deterministic, ``i`` is the body's index i
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import mujoco
 import numpy as np
@@ -87,6 +88,7 @@ def _geom(i: int, bone: np.ndarray, radius: float, ext: float, friction: float) 
     return f'<geom name="g{i}" type="capsule" fromto="{_v(start)} {_v(bone)}" size="{_f(radius)}" {fr}/>'
 
 
+@lru_cache(maxsize=8)
 def _terrain_asset(terrain: GapTerrain) -> str:
     prof = terrain.profile()
     elevation = " ".join(f"{v:.6g}" for v in np.tile(prof, terrain.nrow))

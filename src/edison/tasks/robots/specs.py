@@ -260,7 +260,7 @@ class RobotSpec:
     reset_raise_step: float = 0.05
     alive_bonus: float = 0.0
     ctrl_cost: float = 0.0
-    phase_period: float | None = None  # Gap: the root observation adds frac(x / phase_period)
+    phase_period: float | None = None  # Gap: the root observation adds x / P - trunc(x / P), P this
     obs_velocity_clip: float = 10.0
 
     # -- derived ------------------------------------------------------------------------------------
