@@ -375,7 +375,7 @@ class RobotEnv(ControlEnv):
         # per slot: (model, data, ctrl view, qpos view, qvel view, state q view, state v view,
         # warning counters view, n bodies) or None
         self._sim: list[tuple | None] = [None] * ne
-        self._views: list[tuple | None] = [None] * ne  # per slot: the framing at the reset state
+        self._views: list[tuple | None] = [None] * ne  # per slot: the camera framing (frame_camera)
         self._cache: OrderedDict[Any, _Compiled] = OrderedDict()
 
     # -- compiled designs ------------------------------------------------------------------------
@@ -656,9 +656,10 @@ class RobotEnv(ControlEnv):
 
     def frame_camera(self, slot: int, camera: mujoco.MjvCamera, aspect: float = 4 / 3) -> None:
         """Point the free ``camera`` at the slot's robot for a picture of width / height
-        ``aspect``: framed as :func:`frame_view` frames the reach of the robot (any pose) at the
-        first call after a reset, then following the root's x (and y in the horizontal tasks) at that distance, so an
-        animation neither zooms nor loses the robot. No-op for a failed design."""
+        ``aspect``: the framing of :func:`frame_view` with ``reach`` (the robot in any pose),
+        taken at the first call after a reset, then following the root's x (and y in the
+        horizontal tasks) at that distance, so an animation neither zooms nor loses the robot.
+        No-op for a failed design."""
         sim = self._sim[int(slot)]
         if sim is None:
             return
