@@ -18,9 +18,12 @@ nodes (and of inert attributes) are ignored, and a skeleton move a body may not 
 (whether or not the observation masks it). The control stage is described in
 :mod:`edison.tasks.robots.env`.
 
-Pictures: :meth:`RobotTask.render_design` renders the design with MuJoCo's offscreen renderer
-(``MUJOCO_GL=egl`` or ``osmesa`` on a machine without a display) and falls back to a line drawing of
-the capsules projected on the task's plane (top view for 3D) where rendering is unavailable.
+Pictures: :meth:`RobotTask.render_design` renders the design at its start pose with MuJoCo's
+offscreen renderer (``MUJOCO_GL=egl`` or ``osmesa`` on a machine without a display), from a free
+camera that frames the robot and its ground (:func:`~edison.tasks.robots.env.frame_view`: from the
+side and slightly above for the planar tasks with gravity, a whole gap in view over the Gap
+Crosser terrain), and falls back to a line drawing of the capsules projected on the task's plane
+(top view for 3D) where rendering is unavailable.
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from edison.tasks.robots.env import (
     DEPTH_FEATURES,
     N_ATTRS,
     RobotEnv,
+    frame_view,
     graph_observation,
     raise_until_free,
     robot_model_xml,
@@ -239,15 +243,21 @@ class RobotTask(DesignTask):
     def _render_mujoco(self, design: rb.Robot) -> np.ndarray:
         model = mujoco.MjModel.from_xml_string(robot_model_xml(design, self.spec))
         data = mujoco.MjData(model)
-        if self.spec.plane == "xz":
+        if self.spec.reset_raise_until_free:
             raise_until_free(model, data, 1, self.spec.reset_raise_step)
         else:
             mujoco.mj_forward(model, data)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             renderer = mujoco.Renderer(model, RENDER_HEIGHT, RENDER_WIDTH)
+        camera = mujoco.MjvCamera()
+        camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        lookat, camera.distance, camera.azimuth, camera.elevation = frame_view(
+            model, data, self.spec, RENDER_WIDTH / RENDER_HEIGHT
+        )
+        camera.lookat[:] = lookat
         try:
-            renderer.update_scene(data, camera="track")
+            renderer.update_scene(data, camera=camera)
             img = np.asarray(renderer.render(), dtype=np.uint8)
         finally:
             renderer.close()
@@ -308,13 +318,15 @@ def _capsules(robot: rb.Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.n
 def draw_robot(robot: rb.Robot, height: int = RENDER_HEIGHT, width: int = RENDER_WIDTH) -> np.ndarray:
     """``uint8 [height, width, 3]``: the capsules projected on the task's plane (x-z for the
     planar tasks with gravity, x-y for Swimmer and, seen from above, for 3D), coloured by depth,
-    joints dark, with the ground line where it is in view."""
+    joints dark, with the ground where it is in view (over the Gap Crosser terrain its profile,
+    at least a period and a gap long, so a gap shows)."""
     spec = robot.spec
     p0, p1, radius, depth = _capsules(robot)
     joints = rb.body_starts(robot)
     ground = 0.0
-    if spec.plane == "xz":  # raised off the ground as at a reset
+    if spec.plane == "xz":
         ground = spec.terrain.top if spec.terrain is not None else 0.0
+    if spec.plane == "xz" and spec.reset_raise_until_free:  # raised off the ground as at a reset
         low = float(np.minimum(p0[:, 2], p1[:, 2]).min() - radius.max(initial=0.0))
         step = spec.reset_raise_step
         lift = step * math.ceil((ground - low) / step - 1e-9) if low < ground else 0.0
@@ -327,7 +339,10 @@ def draw_robot(robot: rb.Robot, height: int = RENDER_HEIGHT, width: int = RENDER
     lo = (pts - r[:, None]).min(axis=0)
     hi = (pts + r[:, None]).max(axis=0)
     if spec.plane == "xz":
-        lo[1] = min(lo[1], ground - 0.05)  # a strip of ground in view
+        lo[1] = min(lo[1], ground - (0.6 if spec.terrain is not None else 0.05))  # a strip of ground
+    if spec.terrain is not None:
+        mid, half = (lo[0] + hi[0]) / 2, (spec.terrain.period + 1.3) / 2
+        lo[0], hi[0] = min(lo[0], mid - half), max(hi[0], mid + half)
     span = np.maximum(hi - lo, 0.2)
     margin = 12
     scale = min((width - 2 * margin) / span[0], (height - 2 * margin) / span[1])
@@ -341,9 +356,12 @@ def draw_robot(robot: rb.Robot, height: int = RENDER_HEIGHT, width: int = RENDER
     img = np.empty((height, width, 3), dtype=np.uint8)
     img[:] = _BACKGROUND
     if spec.plane == "xz":
-        gy = int(round(height / 2 - (ground - centre[1]) * scale))
-        if 0 <= gy < height:
-            img[gy:, :] = _GROUND
+        x = centre[0] + (np.arange(width) + 0.5 - width / 2) / scale
+        z = spec.terrain.height(x) if spec.terrain is not None else np.full(width, ground)
+        with np.errstate(invalid="ignore"):
+            top = np.where(np.isfinite(z), np.round(height / 2 - (z - centre[1]) * scale), height)
+        below = np.arange(height)[:, None] >= np.clip(top, 0, height)[None, :]
+        img[below] = _GROUND
     rows, cols = np.mgrid[0:height, 0:width]
     pix = np.stack([cols + 0.5, rows + 0.5], axis=-1).astype(np.float64)
 
