@@ -81,3 +81,48 @@ def test_bad_settings_are_refused(kw):
     args.update(kw)
     with pytest.raises(ValueError):
         DesignBuffer(**args)
+
+
+def test_rescore_replaces_values_ranks_by_latest_scores_and_drops_older_ones():
+    b = make(cap=5, ema=0.5)
+    for k, v in zip("abcde", [5.0, 4.0, 3.0, 2.0, 1.0]):
+        b.insert({"k": k}, v)
+    assert [e.key for e in b.top(3, by="score")] == ["a", "b", "c"]  # no scores yet: by value
+    b.rescore(["a", "b", "c"], [0.5, 9.0, 2.5])
+    assert [e.key for e in b.top(5, by="score")] == ["b", "c", "a", "d", "e"]  # scored first, by score
+    assert b.values().tolist() == [0.5, 9.0, 2.5, 2.0, 1.0]  # values replaced
+    assert [e.key for e in b.top(2)] == ["b", "c"]
+    b.insert({"k": "b"}, 1.0)  # a later return is folded into the value, the score stays
+    assert b.entries[1].value == 5.0 and b.entries[1].score == 9.0
+    b.rescore(["d"], [3.0])  # a new round: the older scores are from an older policy
+    assert [e.score for e in b.entries] == [None, None, None, 3.0, None]
+    assert b.top(1, by="score")[0].key == "d"
+    with pytest.raises(ValueError):
+        b.top(1, by="age")
+
+
+def test_effective_size_counts_the_designs_sampling_spreads_over():
+    b = make(cap=4, temp=1.0)
+    for k in "abcd":
+        b.insert({"k": k}, 1.0)
+    assert b.effective_size() == pytest.approx(4.0)
+    b.rescore(["a"], [100.0])
+    hot = make(cap=4, temp=0.01)
+    hot.load_state_dict(b.state_dict(to_json=lambda d: d), from_json=lambda d: d)
+    assert hot.effective_size() == pytest.approx(1.0, abs=1e-6)
+    assert 1.0 < b.effective_size() < 4.0
+
+
+def test_scores_survive_the_state_round_trip():
+    b = make(cap=3)
+    for k, v in zip("abc", [1.0, 2.0, 3.0]):
+        b.insert({"k": k}, v)
+    b.rescore(["a", "c"], [7.0, 0.5])
+    c = make(cap=3)
+    c.load_state_dict(b.state_dict(to_json=lambda d: d), from_json=lambda d: d)
+    assert [(e.key, e.value, e.score) for e in c.entries] == [("a", 7.0, 7.0), ("b", 2.0, None), ("c", 0.5, 0.5)]
+    old = b.state_dict(to_json=lambda d: d)
+    for item in old["entries"]:
+        del item["score"]  # written before re-evaluation existed
+    c.load_state_dict(old, from_json=lambda d: d)
+    assert [e.score for e in c.entries] == [None, None, None]

@@ -6,7 +6,14 @@ Rules (``docs/method.md``):
 - insert ``(d, G)``: a design already stored (same canonical key) has its value refreshed by an
   exponential moving average ``v <- (1 - alpha) v + alpha G``; otherwise it is added while there is
   room, or it replaces the lowest-valued entry if ``G`` is higher than that value;
-- sample: ``P(d_i) = softmax(z_i / tau)`` with ``z`` the values standardised inside the buffer.
+- sample: ``P(d_i) = softmax(z_i / tau)`` with ``z`` the values standardised inside the buffer;
+- re-evaluation (``rescore``): the trainer periodically controls the highest-valued designs
+  deterministically over several episodes; each gets that mean as its *score*, and its value is
+  replaced by it (later returns are folded in by the EMA again). Scores of designs outside the
+  latest round are dropped, so ``top(k, by="score")`` ranks by the latest round's scores first.
+
+Keys are unique: the buffer never holds two designs with the same canonical key, so its size is
+its number of distinct designs.
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ class Entry:
     design: Any
     value: float
     count: int  # how many returns have been folded into ``value``
+    score: float | None = None  # mean deterministic return in the latest re-evaluation round
 
 
 class DesignBuffer:
@@ -86,16 +94,45 @@ class DesignBuffer:
         i = int(rng.choice(len(self.entries), p=self.probs()))
         return self.entries[i].design
 
-    def top(self, k: int) -> list[Entry]:
-        """The ``k`` highest-valued entries, best first (ties: earlier insertion first)."""
-        order = sorted(range(len(self.entries)), key=lambda i: (-self.entries[i].value, i))
+    def effective_size(self) -> float:
+        """``exp`` of the entropy of the sampling distribution: how many designs sampling really
+        spreads over (1: one design takes all draws; ``len(self)``: uniform)."""
+        p = self.probs()
+        p = p[p > 0]
+        return float(np.exp(-(p * np.log(p)).sum()))
+
+    def top(self, k: int, by: str = "value") -> list[Entry]:
+        """The ``k`` best entries, best first (ties: earlier insertion first). ``by="value"``
+        ranks by value; ``by="score"`` ranks the entries scored in the latest re-evaluation round
+        by score, then the others by value."""
+        if by == "value":
+            key = lambda i: (-self.entries[i].value, i)  # noqa: E731
+        elif by == "score":
+            key = lambda i: ((0, -self.entries[i].score) if self.entries[i].score is not None  # noqa: E731
+                             else (1, -self.entries[i].value), i)
+        else:
+            raise ValueError(f"top() ranks by 'value' or 'score' (got {by!r})")
+        order = sorted(range(len(self.entries)), key=key)
         return [self.entries[i] for i in order[:k]]
+
+    def rescore(self, keys: list[Hashable], scores: list[float]) -> None:
+        """One re-evaluation round: the designs with these keys get these scores, and their
+        values are replaced by them; every other design loses its score (it is from an older
+        policy)."""
+        if len(keys) != len(scores):
+            raise ValueError("rescore needs one score per key")
+        for e in self.entries:
+            e.score = None
+        for k, s in zip(keys, scores):
+            e = self.entries[self._index[k]]
+            e.score = e.value = float(s)
 
     # -- persistence ------------------------------------------------------------------------
     def state_dict(self, to_json: Callable[[Any], Any]) -> dict:
         return {
             "capacity": self.capacity,
-            "entries": [{"design": to_json(e.design), "value": e.value, "count": e.count} for e in self.entries],
+            "entries": [{"design": to_json(e.design), "value": e.value, "count": e.count, "score": e.score}
+                        for e in self.entries],
         }
 
     def load_state_dict(self, state: dict, from_json: Callable[[Any], Any]) -> None:
@@ -104,4 +141,6 @@ class DesignBuffer:
             d = from_json(item["design"])
             key = self.key_fn(d)
             self._index[key] = len(self.entries)
-            self.entries.append(Entry(key, d, float(item["value"]), int(item["count"])))
+            score = item.get("score")  # absent in checkpoints from before re-evaluation
+            self.entries.append(Entry(key, d, float(item["value"]), int(item["count"]),
+                                      None if score is None else float(score)))
