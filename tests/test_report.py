@@ -278,3 +278,24 @@ def test_write_report_empty_sweep_raises(tmp_path):
     (tmp_path / "runs" / "edison").mkdir(parents=True)
     with pytest.raises(ValueError, match="no runs"):
         write_report(tmp_path)
+
+
+def test_the_p_figure_shows_the_fraction_designed_from_scratch(tmp_path):
+    from edison.report.plots import plot_curves
+
+    def p_figure(root, frac, dashed):
+        run = make_run(root, "edison", 0, [1.0, 2.0, 3.0, 4.0])
+        text = (run / "metrics.csv").read_text().splitlines()
+        i = text[0].split(",").index("frac_scratch")
+        rows = [r.split(",") for r in text[1:]]
+        for r in rows:
+            r[i] = str(frac)
+        (run / "metrics.csv").write_text("\n".join([text[0]] + [",".join(r) for r in rows]) + "\n")
+        out = plot_curves({"edison": [read_run(run)]}, "p", "p", root / "p.png",
+                          dashed=("frac_scratch", "fraction from scratch") if dashed else None)
+        return imread(out)
+
+    a, b = p_figure(tmp_path / "a", 0.1, True), p_figure(tmp_path / "b", 0.9, True)
+    assert a.shape == b.shape and not np.array_equal(a, b)  # the dashed curve is drawn from frac_scratch
+    c, d = p_figure(tmp_path / "c", 0.1, False), p_figure(tmp_path / "d", 0.9, False)
+    assert np.array_equal(c, d)

@@ -310,6 +310,7 @@ def plot_curves(
     smooth: int = 5,
     *,
     title: str | None = None,
+    dashed: tuple[str, str] | None = None,
 ) -> Path:
     """Learning curves of one metrics column, one line per label, saved as a PNG.
 
@@ -318,32 +319,46 @@ def plot_curves(
     :func:`aggregate` up to the shortest seed's last point; the line is the mean and the band
     ±1 std. Labels without any value for
     the column are left out of the legend; a figure without data says so.
+
+    ``dashed=(column, name)``: a second column drawn the same way as a dashed line in each
+    label's colour (no band), e.g. the fraction designed from scratch next to ``p``.
     """
     fig = new_figure((7.0, 4.5))
     ax = fig.add_subplot(1, 1, 1)
     colors = label_colors(list(groups))
     drawn = 0
-    for label, runs in groups.items():
-        curves = [_curve(run, column, smooth) for run in runs]
+
+    def mean_curve(runs, col):
+        curves = [_curve(run, col, smooth) for run in runs]
         curves = [c for c in curves if c[0].size]
         if not curves:
-            continue
+            return None
         grid = _grid([c[0] for c in curves])
         # Stop where the shortest seed stops: past it the mean would be over fewer seeds and jump.
         grid = grid[grid <= min(c[0][-1] for c in curves)]
         mean, std = aggregate(curves, grid)
         ok = np.isfinite(mean)
-        if not ok.any():
-            continue
+        return (grid, mean, std, ok, len(curves)) if ok.any() else None
+
+    for label, runs in groups.items():
         color = colors[label]
-        n_seeds = len(curves)
-        legend = f"{label} ({n_seeds} seed{'s' if n_seeds != 1 else ''})"
-        marker = "o" if ok.sum() <= 3 else None
-        ax.plot(grid[ok], mean[ok], color=color, label=legend, marker=marker, linewidth=1.6)
-        sd = np.where(np.isfinite(std), std, 0.0)
-        ax.fill_between(grid[ok], (mean - sd)[ok], (mean + sd)[ok], color=color, alpha=0.2,
-                        linewidth=0)
-        drawn += 1
+        got = mean_curve(runs, column)
+        if got is not None:
+            grid, mean, std, ok, n_seeds = got
+            legend = f"{label} ({n_seeds} seed{'s' if n_seeds != 1 else ''})"
+            marker = "o" if ok.sum() <= 3 else None
+            ax.plot(grid[ok], mean[ok], color=color, label=legend, marker=marker, linewidth=1.6)
+            sd = np.where(np.isfinite(std), std, 0.0)
+            ax.fill_between(grid[ok], (mean - sd)[ok], (mean + sd)[ok], color=color, alpha=0.2,
+                            linewidth=0)
+            drawn += 1
+        if dashed is not None:
+            got = mean_curve(runs, dashed[0])
+            if got is not None:
+                grid, mean, _, ok, _ = got
+                ax.plot(grid[ok], mean[ok], color=color, linestyle="--", linewidth=1.3,
+                        marker="x" if ok.sum() <= 3 else None, label=f"{label}: {dashed[1]}")
+                drawn += 1
     ax.set_xlabel("env steps")
     ax.set_ylabel(ylabel)
     if title is None:

@@ -7,7 +7,7 @@ into ``SWEEP/``::
     report.md                 tables per method and per seed, figures embedded
     eval_return.png           learning curves, mean ± std over seeds (smoothed over 5 points)
     top1_return.png
-    p.png
+    p.png                     p (the bandits' mean probability of arm 0) and frac_scratch
     eval_<suite>.png          one per extra evaluation suite column in metrics.csv
     best_designs.png          best design of each seed, one row per method
 
@@ -223,12 +223,14 @@ def write_report(sweep_dir: str | Path, threshold: float | None = None) -> Path:
 
     # figures
     figures: list[tuple[str, str]] = []
-    curve_specs = [("eval_return", "eval return"), ("top1_return", "top-1 return"),
-                   ("p", "p (probability of designing from scratch)")]
-    curve_specs += [(s, f"eval return ({s[len('eval_'):].replace('_', ' ')})") for s in suites]
-    for column, ylabel in curve_specs:
+    curve_specs = [("eval_return", "eval return (designed from scratch)", None),
+                   ("top1_return", "top-1 return (best buffered design)", None),
+                   ("p", "designing from scratch: p (solid), fraction of trajectories (dashed)",
+                    ("frac_scratch", "fraction from scratch"))]
+    curve_specs += [(s, f"eval return ({s[len('eval_'):].replace('_', ' ')})", None) for s in suites]
+    for column, ylabel, dashed in curve_specs:
         name = f"{_safe_name(column)}.png"
-        plot_curves(groups, column, ylabel, sweep_dir / name)
+        plot_curves(groups, column, ylabel, sweep_dir / name, dashed=dashed)
         figures.append((ylabel, name))
     _plot_best_designs(groups, sweep_dir / "best_designs.png")
 
