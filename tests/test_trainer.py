@@ -247,3 +247,47 @@ def test_resume_takes_checkpoints_from_before_a_setting_existed_but_not_other_co
     torch.save(state, ck)
     with pytest.raises(CheckpointError, match="different config"):
         Trainer.resume(run, task=JumperTask())
+
+
+def test_reevaluation_scores_are_deterministic_returns_and_rank_the_best_designs(tmp_path):
+    from edison.core.rollout import run_episodes
+
+    t = Trainer(cfg(seed=0, reeval_top=6, reeval_episodes=2, top_k=3), tmp_path / "x", task=JumperTask())
+    designs = [1, 2, 3, 4, 5, 6]
+    for d, v in zip(designs, [6.0, 5.0, 4.0, 3.0, 2.0, 1.0]):  # values that say nothing of the designs
+        t.buffer.insert(d, v)
+    env = t.task.make_control_env(12, "train")
+    rets, lengths = run_episodes(t.task, env, t.policy, [d for d in designs for _ in range(2)], [0, 1] * 6,
+                                 with_lengths=True)
+    truth = rets.reshape(6, 2).mean(axis=1)  # the jumper ignores seeds: these are the designs' returns
+    assert len(set(truth.round(6))) > 1
+    steps = t.reevaluate()
+    assert steps == t.reeval_steps == int(lengths.sum())
+    scored = {e.key: e.score for e in t.buffer.entries}
+    np.testing.assert_allclose([scored[d] for d in designs], truth)
+    assert {e.key: e.value for e in t.buffer.entries if e.key in designs} == pytest.approx(dict(zip(designs, truth)))
+    want = sorted(designs, key=lambda d: (-truth[d - 1], designs.index(d)))
+    assert [e.key for e in t.buffer.top(3, by="score")] == want[:3]
+    assert t.evaluator.rank_by == "score"
+    _, _, ranked = t.evaluator.evaluate(t.policy, t.buffer)
+    assert sorted(r.key for r in ranked) == sorted(want[:3])
+
+
+def test_reeval_every_sets_the_rounds_and_zero_turns_it_off(tmp_path):
+    train(cfg(seed=0, reeval_every=2), tmp_path / "on", task=JumperTask())
+    r = rows(tmp_path / "on")
+    steps = [int(x["reeval_steps"]) for x in r]
+    assert steps[0] == 0 and steps[1] > 0
+    for i in range(1, len(steps)):  # grows at iterations 2, 4, ... and the last one only
+        grows = (i + 1) % 2 == 0 or i == len(steps) - 1
+        assert (steps[i] > steps[i - 1]) == grows, steps
+    s = __import__("json").loads((tmp_path / "on" / "summary.json").read_text())
+    assert s["reeval_steps"] == steps[-1]
+    best = __import__("json").loads((tmp_path / "on" / "designs" / "best_1.json").read_text())
+    assert best["reeval_score"] is not None
+    train(cfg(seed=0, reeval_every=0), tmp_path / "off", task=JumperTask())
+    off = rows(tmp_path / "off")
+    assert all(int(x["reeval_steps"]) == 0 for x in off)
+    assert Trainer(cfg(reeval_every=0), tmp_path / "y", task=JumperTask()).evaluator.rank_by == "value"
+    for x in r:  # the diversity columns
+        assert 0 < float(x["distinct_share"]) <= 1 and 1 <= float(x["buffer_effective"]) <= float(x["buffer_size"])

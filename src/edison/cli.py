@@ -69,6 +69,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.workers is not None:
             raise UsageError("--workers is part of the run's config (it changes the results); a resumed run keeps "
                              "its own: drop --workers")
+        if args.design is not None:
+            raise UsageError("--design is part of the run's config; a resumed run keeps its own design: drop --design")
         from edison.core.checkpoint import list_checkpoints
 
         if args.checkpoint is None and (Path(args.resume) / "config.json").is_file() \
@@ -103,6 +105,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         task = make_task(args.task, **task_args)
     except ValueError as e:
         raise UsageError(str(e)) from None
+    if args.design is not None:  # control-only training on this design (stored in config.json)
+        user["design"] = json.loads(json.dumps(task.design_to_json(_read_design(task, args.design))))
     cfg = resolve(getattr(task, "train_defaults", {}), user, args.set)
     out = Path(args.out)
     _check_out(out, args.overwrite)
@@ -138,9 +142,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     _tasks()
     trainer = Trainer.resume(args.dir, checkpoint=args.checkpoint)
     if args.episodes:
-        from edison.core.evaluate import Evaluator
-
-        trainer.evaluator = Evaluator(trainer.task, args.episodes, trainer.cfg.top_k, trainer.cfg.seed)
+        trainer.evaluator = trainer.make_evaluator(args.episodes)
     task = trainer.task
     given = [(path, _read_design(task, path)) for path in args.design]
     metrics, design, ranked = trainer.evaluator.evaluate(trainer.policy, trainer.buffer)
@@ -169,18 +171,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 def _read_design(task, path: str):
     """A design file: the JSON a run writes in designs/ (``{"design": ...}``) or the bare design."""
+    from edison.core.task import read_design_file
+
     try:
-        data = json.loads(Path(path).read_text())
-    except OSError as e:
-        raise UsageError(f"cannot read design file {path}: {e.strerror}") from None
-    except json.JSONDecodeError as e:
-        raise UsageError(f"design file {path} is not valid JSON ({e})") from None
-    if isinstance(data, dict) and "design" in data:
-        data = data["design"]
-    try:
-        return task.design_from_json(data)
+        return read_design_file(task, path)
     except DesignError as e:
-        raise UsageError(f"design file {path}: {e}") from None
+        raise UsageError(str(e)) from None
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -246,6 +242,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--task-arg", action="append", default=[], metavar="KEY=VALUE", help="task constructor argument")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument("--workers", type=int, default=None, help="rollout workers (config key workers; default 1)")
+    t.add_argument("--design", metavar="FILE", default=None,
+                   help="train only the controller, on this fixed design (JSON, as in a run's designs/best_1.json): "
+                        "no design stage, no bandits")
     _backend_args(t)
     t.set_defaults(fn=cmd_train)
 

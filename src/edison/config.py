@@ -27,6 +27,8 @@ class Config:
     seed: int = 0  #: seeds every random stream of the run
     steps: int = 150_000  #: environment steps to train for (design steps included)
     task_args: dict[str, Any] = field(default_factory=dict)  #: keyword arguments of the task
+    #: a fixed design (the task's JSON form): train only the controller on it (no design stage)
+    design: Any = None
 
     # sampling
     num_envs: int = 16  #: control-env slots stepped together (one batched policy call per tick)
@@ -52,6 +54,9 @@ class Config:
     buffer_size: int = 500  #: design-buffer capacity N
     buffer_temperature: float = 0.5  #: softmax temperature over standardised buffer values
     buffer_ema: float = 0.3  #: weight of a new return when a stored design is refreshed
+    reeval_every: int = 5  #: re-evaluate the best buffered designs every this many iterations (0: never)
+    reeval_top: int = 50  #: highest-valued buffered designs re-evaluated per round
+    reeval_episodes: int = 4  #: deterministic episodes per re-evaluated design
     bandits: int = 7  #: bandits in the population K
     bandit_window: int = 100  #: recent returns per arm that define its value
 
@@ -94,12 +99,18 @@ class Config:
         elif self.p is not None:
             raise ConfigError(f"--p is only used by method 'fixed' (method is {self.method!r}); drop --p")
         positive = ["steps", "num_envs", "batch_size", "restart_min", "workers", "epochs", "minibatch", "buffer_size", "bandits",
-                    "bandit_window", "eval_every", "eval_episodes", "top_k", "checkpoint_every",
+                    "bandit_window", "reeval_top", "reeval_episodes", "eval_every", "eval_episodes", "top_k", "checkpoint_every",
                     "keep_checkpoints", "torch_threads"]
         for name in positive:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"{name} must be a positive integer (got {v!r})")
+        if not isinstance(self.reeval_every, int) or isinstance(self.reeval_every, bool) or self.reeval_every < 0:
+            raise ConfigError(f"reeval_every must be a non-negative integer, 0 to turn re-evaluation off "
+                              f"(got {self.reeval_every!r})")
+        if self.design is not None and not isinstance(self.design, (dict, list)):
+            raise ConfigError(f"design must be a design in the task's JSON form, as in a run's designs/best_1.json "
+                              f"(got {type(self.design).__name__})")
         for name in ["gamma", "lam"]:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
@@ -145,8 +156,8 @@ def apply_overrides(cfg: Config, pairs: list[str]) -> Config:
             except json.JSONDecodeError:
                 cfg.task_args[key[5:]] = text
             continue
-        if key not in names or key in ("task", "method", "p", "seed", "steps", "task_args"):
-            settable = sorted(set(names) - {"task", "method", "p", "seed", "steps", "task_args"})
+        if key not in names or key in ("task", "method", "p", "seed", "steps", "task_args", "design"):
+            settable = sorted(set(names) - {"task", "method", "p", "seed", "steps", "task_args", "design"})
             raise ConfigError(f"cannot --set {key!r}; settable keys: {', '.join(settable)} (and task.<arg>)")
         setattr(cfg, key, _coerce(key, text, getattr(cfg, key)))
     return cfg

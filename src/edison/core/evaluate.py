@@ -2,8 +2,15 @@
 
 - From scratch: the design stage from the null design with mode design actions, then control with
   mode actions, ``episodes`` episodes per evaluation suite; undiscounted returns averaged.
-- Top-k: the ``k`` highest-valued buffered designs, each controlled for ``episodes`` episodes on
-  the headline suite; ``top1_return`` is the best of their mean returns.
+- Top-k: the ``k`` best buffered designs, each controlled for ``episodes`` episodes on the
+  headline suite; ``top1_return`` is the best of their mean returns. "Best" is by the latest
+  re-evaluation's scores when the run re-evaluates its buffer (``rank_by="score"``), else by
+  buffer value.
+- Re-evaluation (:meth:`Evaluator.reevaluate`, part of training): the ``n`` highest-valued
+  buffered designs, each controlled deterministically for ``episodes`` episodes of the *training*
+  suite on seeds drawn from ``(seed, iteration)`` (the same seeds for every design of a round,
+  never the evaluation seeds, so the top-k evaluation stays independent of the selection).
+- With a fixed design (control-only training), "from scratch" evaluates that design.
 """
 
 from __future__ import annotations
@@ -32,13 +39,19 @@ class RankedDesign:
     key: Any
     buffer_value: float
     eval_return: float
+    score: float | None = None  # the latest re-evaluation's mean return, if it had one
 
 
 class Evaluator:
     """Holds one control env per suite so repeated evaluations do not rebuild them."""
 
-    def __init__(self, task: DesignTask, episodes: int, top_k: int, seed: int):
-        self.task, self.episodes, self.top_k = task, episodes, top_k
+    #: most control-env slots one evaluation call steps at once
+    MAX_SLOTS = 512
+
+    def __init__(self, task: DesignTask, episodes: int, top_k: int, seed: int, rank_by: str = "value",
+                 fixed_design: Any = None):
+        self.task, self.episodes, self.top_k, self.seed = task, episodes, top_k, seed
+        self.rank_by, self.fixed_design = rank_by, fixed_design
         self.seeds = eval_seeds(seed, episodes)
         self.suites = task.eval_suites()
         self._envs: dict[str, ControlEnv] = {}
@@ -58,8 +71,24 @@ class Evaluator:
                             self.seeds * len(designs))
         return rets.reshape(len(designs), self.episodes).mean(axis=1)
 
+    def reevaluate(self, policy: Policy, buffer: DesignBuffer, n: int, episodes: int, iteration: int) -> int:
+        """One re-evaluation round of the ``n`` highest-valued designs (see the module doc):
+        their scores and values become their mean deterministic returns. Returns the control
+        steps it took."""
+        entries = buffer.top(n)
+        seeds = [int(x) for x in np.random.default_rng([self.seed, 5, iteration]).integers(0, 2**31 - 1, episodes)]
+        total = len(entries) * episodes
+        env = self._env("train", min(total, self.MAX_SLOTS))
+        rets, lengths = run_episodes(self.task, env, policy, [e.design for e in entries for _ in seeds],
+                                     seeds * len(entries), with_lengths=True)
+        buffer.rescore([e.key for e in entries], rets.reshape(len(entries), episodes).mean(axis=1).tolist())
+        return int(lengths.sum())
+
     def from_scratch(self, policy: Policy) -> tuple[Any, dict[str, float]]:
-        design = design_deterministic(self.task, policy, [self.task.null_design()])[0]
+        if self.fixed_design is not None:  # control-only training: the design is given
+            design = self.fixed_design
+        else:
+            design = design_deterministic(self.task, policy, [self.task.null_design()])[0]
         out = {}
         for i, suite in enumerate(self.suites):
             r = float(self.design_returns(policy, [design], suite)[0])
@@ -70,9 +99,9 @@ class Evaluator:
         return design, out
 
     def top(self, policy: Policy, buffer: DesignBuffer) -> list[RankedDesign]:
-        entries = buffer.top(self.top_k)
+        entries = buffer.top(self.top_k, by=self.rank_by)
         rets = self.design_returns(policy, [e.design for e in entries])
-        ranked = [RankedDesign(e.design, e.key, e.value, float(r)) for e, r in zip(entries, rets)]
+        ranked = [RankedDesign(e.design, e.key, e.value, float(r), e.score) for e, r in zip(entries, rets)]
         return sorted(ranked, key=lambda r: -r.eval_return)
 
     def evaluate(self, policy: Policy, buffer: DesignBuffer) -> tuple[dict[str, float], Any, list[RankedDesign]]:

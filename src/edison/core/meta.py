@@ -56,7 +56,8 @@ def check_p(p: float) -> float:
 class DesignScheduler:
     """Chooses the starting design of each trajectory and records its outcome."""
 
-    def __init__(self, method: str, p: float | None, buffer: DesignBuffer, bandits: BanditPopulation, null_design: Any):
+    def __init__(self, method: str, p: float | None, buffer: DesignBuffer, bandits: BanditPopulation, null_design: Any,
+                 fixed_design: Any = None):
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of: {', '.join(METHODS)}")
         if method == "fixed":
@@ -65,9 +66,19 @@ class DesignScheduler:
             check_p(p)
         self.method, self.p_fixed = method, p
         self.buffer, self.bandits, self.null_design = buffer, bandits, null_design
+        #: control-only training: every trajectory uses this design, with no design steps; the
+        #: bandits are not used and the buffer only follows the design's value
+        self.fixed_design = fixed_design
+
+    @property
+    def designs(self) -> bool:
+        """Whether trajectories have a design stage (False when the design is fixed)."""
+        return self.fixed_design is None
 
     def choose(self, rng: np.random.Generator) -> tuple[int, Any]:
         """An arm and the design to start from."""
+        if self.fixed_design is not None:
+            return REUSE, self.fixed_design
         if self.method == "edison":
             arm = self.bandits.select(rng)
         elif self.method == "fixed":
@@ -80,13 +91,15 @@ class DesignScheduler:
         return arm, start
 
     def record(self, arm: int, design: Any, ret: float) -> str:
-        if self.method == "edison":
+        if self.method == "edison" and self.fixed_design is None:
             self.bandits.update(arm, ret)
         return self.buffer.insert(design, ret)
 
     @property
     def p(self) -> float:
-        """The current design exploration rate (probability of arm 0)."""
+        """The current design exploration rate (probability of arm 0); NaN with a fixed design."""
+        if self.fixed_design is not None:
+            return float("nan")
         if self.method == "edison":
             return self.bandits.p
         return {"fixed": self.p_fixed, "transform2act": 1.0, "exploit": 0.0}[self.method]

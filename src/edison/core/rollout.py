@@ -114,9 +114,11 @@ def collect(
 
     A slot whose episode ended waits until ``restart_min`` slots are free (or none is running)
     before new trajectories start in them, so their design steps run as batched policy calls."""
-    stages = task_stages(task)
+    # A fixed design (control-only training) has no design stage: control steps only.
+    n_design = task.design_steps if scheduler.designs else 0
+    stages = task_stages(task) if n_design else ("control",)
     control = len(stages) - 1
-    design_stage = [stages.index(task.design_stage(t)) for t in range(task.design_steps)]
+    design_stage = [stages.index(task.design_stage(t)) for t in range(n_design)]
     stores = {s: _StageStore() for s in stages}
     # Per transition (global id in creation order): stage, row in stage, and scalars.
     g_stage: list[int] = []
@@ -155,7 +157,7 @@ def collect(
             arm, d0 = scheduler.choose(rng)
             running[s] = _Running(arm, task.design_key(d0))
             designs.append(d0)
-        for t in range(task.design_steps):
+        for t in range(n_design):
             obs = task.design_observe(designs, t)
             actions, logp = policy.act(stages[design_stage[t]], obs, False, torch_gen)
             ids = add(design_stage[t], obs, actions, logp)
@@ -166,7 +168,7 @@ def collect(
             running[s].design = designs[j]
         seeds = rng.integers(0, 2**31 - 1, size=len(slots))
         env.reset(slots, designs, [int(x) for x in seeds])
-        steps += task.design_steps * len(slots)
+        steps += n_design * len(slots)
 
     start(np.arange(env.num_envs))
     active = np.ones(env.num_envs, dtype=bool)  # slots with a running control episode
@@ -258,6 +260,8 @@ def batch_stats(batch: RolloutBatch) -> dict[str, float]:
         "trajectories": float(len(rets)),
         "frac_scratch": float(scratch.mean()),
         "unique_designs": float(len({t.key for t in batch.trajectories})),
+        # 1: every trajectory of the batch had a different design; 1/n: all had the same one
+        "distinct_share": float(len({t.key for t in batch.trajectories}) / max(len(rets), 1)),
         "failed_designs": float(batch.failures.get("design_failed", 0)),
         "unstable_episodes": float(batch.failures.get("unstable", 0)),
     }
@@ -270,10 +274,13 @@ def run_episodes(
     designs: list[Any],
     seeds: list[int],
     torch_gen: Any = None,
-) -> np.ndarray:
+    with_lengths: bool = False,
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Deterministic control (mode actions) of ``designs[i]`` with seed ``seeds[i]``; returns the
-    undiscounted returns. Runs in waves of ``env.num_envs`` slots."""
+    undiscounted returns (and, ``with_lengths``, each episode's control steps). Runs in waves
+    of ``env.num_envs`` slots."""
     returns = np.zeros(len(designs))
+    lengths = np.zeros(len(designs), dtype=np.int64)
     for lo in range(0, len(designs), env.num_envs):
         hi = min(lo + env.num_envs, len(designs))
         slots = np.arange(hi - lo)
@@ -284,8 +291,9 @@ def run_episodes(
             actions, _ = policy.act("control", env.observe(s), True, torch_gen)
             res = env.step(s, actions)
             returns[lo + s] += res.reward
+            lengths[lo + s] += 1
             active[s[res.terminated | res.truncated]] = False
-    return returns
+    return (returns, lengths) if with_lengths else returns
 
 
 def design_deterministic(task: DesignTask, policy: Policy, starts: list[Any]) -> list[Any]:

@@ -167,6 +167,28 @@ class DesignTask(ABC):
         return ["eval"]
 
 
+def read_design_file(task: DesignTask, path: Any) -> Design:
+    """A design file: the JSON a run writes in ``designs/`` (``{"design": ...}``) or the bare
+    design. Raises :class:`DesignError` (one line, naming the file) when it cannot be used."""
+    import json
+    from pathlib import Path
+
+    try:
+        data = json.loads(Path(path).read_text())
+    except OSError as e:
+        raise DesignError(f"cannot read design file {path}: {e.strerror}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DesignError(f"design file {path} is not valid JSON ({e})") from None
+    if isinstance(data, dict) and "design" in data:
+        data = data["design"]
+    try:
+        return task.design_from_json(data)
+    except DesignError as e:
+        raise DesignError(f"design file {path}: {e}") from None
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
+        raise DesignError(f"design file {path} is not a {task.name} design ({type(e).__name__}: {e})") from None
+
+
 def task_stages(task: DesignTask) -> tuple[str, ...]:
     """The task's policy stages in trajectory order: its design stages, then ``"control"``."""
     names: list[str] = []

@@ -6,11 +6,16 @@
             the design policy runs the design steps, the control policy the control episode,
             (d_T, G) goes into the design buffer, (arm, G) into the bandits
         GAE through design and control steps; PPO updates both policies and the critics
+        every reeval_every iterations: re-evaluate the reeval_top best buffered designs
+            deterministically (their scores rank the best designs, their values are replaced)
         evaluate deterministically (from scratch, and the top-k buffered designs)
         log metrics; checkpoint everything needed to continue exactly
 
 A run lives in a folder: ``config.json``, ``metrics.csv``, ``tb/`` (TensorBoard), ``checkpoints/``,
 ``designs/`` (best designs, JSON + PNG), ``summary.json``, ``curves.png``, ``train.log``.
+
+Control-only training (``config.design`` set, or ``design=`` here): every trajectory is the
+control episode of that one design; no design steps, no design-policy update, no bandits.
 """
 
 from __future__ import annotations
@@ -42,7 +47,7 @@ from edison.core.checkpoint import (
 from edison.core.evaluate import Evaluator, RankedDesign
 from edison.core.ppo import PPOSettings, StageBatch, gae, ppo_update
 from edison.core.rollout import RolloutBatch, batch_stats
-from edison.core.task import DesignTask, make_task
+from edison.core.task import DesignError, DesignTask, make_task, read_design_file
 from edison.core.workers import BACKENDS, Sampler, Snapshot, make_sampler, make_scheduler, merge_shards, shard_sizes
 
 PPO_STATS = ["policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac", "explained_variance", "grad_norm"]
@@ -70,8 +75,10 @@ class Trainer:
     """One training run. ``Trainer(config, run_dir).run()`` trains and writes the run folder."""
 
     def __init__(self, config: Config, run_dir: str | Path, task: DesignTask | None = None, progress: bool = False,
-                 backend: str = "local", ray_address: str | None = None):
-        self.cfg = config.validate()
+                 backend: str = "local", ray_address: str | None = None, design: Any = None):
+        """``design``: train only the controller, on this design (the task's design object, or a
+        design file as written in a run's ``designs/``); it is stored in the config."""
+        config.validate()
         if backend not in BACKENDS:
             raise ConfigError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
         self.backend, self.ray_address = backend, ray_address
@@ -84,7 +91,18 @@ class Trainer:
             except ValueError as e:
                 raise ConfigError(str(e)) from None
         self.task = task
-        cfg = self.cfg
+        if design is not None:
+            if isinstance(design, (str, Path)):
+                design = read_design_file(task, design)
+            # through JSON text, so the config in the checkpoint equals the one read from config.json
+            config = dataclasses.replace(config, design=json.loads(json.dumps(task.design_to_json(design))))
+        self.cfg = cfg = config.validate()
+        self.fixed_design = None
+        if cfg.design is not None:
+            try:
+                self.fixed_design = task.design_from_json(cfg.design)
+            except DesignError as e:
+                raise ConfigError(f"config design: {e}") from None
         torch.set_num_threads(cfg.torch_threads)
         self.policy = task.make_policy(cfg.hidden, cfg.seed)
         self.optimizer = torch.optim.Adam(
@@ -100,11 +118,12 @@ class Trainer:
         # Trajectories draw their random streams per (seed, iteration, worker): see core/workers.py.
         self.ppo_rng = np.random.default_rng([cfg.seed, 1])  # minibatch order
         self.sampler: Sampler | None = None  # started at the first sample()
-        self.evaluator = Evaluator(task, cfg.eval_episodes, cfg.top_k, cfg.seed)
+        self.evaluator = self.make_evaluator(cfg.eval_episodes)
         self.settings = PPOSettings(cfg.epochs, cfg.minibatch, cfg.clip, cfg.vf_coef, cfg.ent_coef,
                                     cfg.max_grad_norm, cfg.target_kl)
         self.iteration = 0
         self.env_steps = 0
+        self.reeval_steps = 0  # control steps of buffer re-evaluation (not in env_steps)
         self.times = {"wall_s": 0.0, "sample_s": 0.0, "update_s": 0.0, "eval_s": 0.0}
         self.metrics: list[dict[str, Any]] = []
         self.ranked: list[RankedDesign] = []
@@ -112,6 +131,23 @@ class Trainer:
         self.columns = self._columns()
         self._writer = None
         self.log = logging.getLogger(f"edison.run.{id(self)}")
+
+    @property
+    def reevaluates(self) -> bool:
+        """Whether the run re-evaluates its buffer (not with a fixed design: the buffer is idle)."""
+        return self.cfg.reeval_every > 0 and self.fixed_design is None
+
+    def make_evaluator(self, episodes: int) -> Evaluator:
+        return Evaluator(self.task, episodes, self.cfg.top_k, self.cfg.seed,
+                         rank_by="score" if self.reevaluates else "value", fixed_design=self.fixed_design)
+
+    def reevaluate(self) -> int:
+        """One round of buffer re-evaluation with the current policy; returns its control steps."""
+        cfg = self.cfg
+        steps = self.evaluator.reevaluate(self.policy, self.buffer, cfg.reeval_top, cfg.reeval_episodes,
+                                          self.iteration)
+        self.reeval_steps += steps
+        return steps
 
     # -- the loop ------------------------------------------------------------------------------
     def run(self, stop_after: int | None = None) -> dict[str, Any] | None:
@@ -150,9 +186,13 @@ class Trainer:
                 row: dict[str, Any] = {"iteration": self.iteration, "env_steps": self.env_steps}
                 row.update(batch_stats(batch))
                 row.update({k: ppo.get(k, float("nan")) for k in PPO_STATS})
-                row.update(self.bandits.stats() if cfg.method == "edison" else {})
+                row.update(self.bandits.stats() if self._bandit_columns() else {})
                 row["p"] = self.scheduler.p
+                if self.reevaluates and (self.iteration % cfg.reeval_every == 0 or final):
+                    self.reevaluate()
+                row["reeval_steps"] = self.reeval_steps
                 row["buffer_size"] = len(self.buffer)
+                row["buffer_effective"] = self.buffer.effective_size()
                 row["buffer_best_value"] = float(self.buffer.values().max())
                 if self.iteration % cfg.eval_every == 0 or final:
                     ev, self.eval_design, self.ranked = self.evaluator.evaluate(self.policy, self.buffer)
@@ -226,10 +266,15 @@ class Trainer:
     # -- outputs -------------------------------------------------------------------------------
     def _columns(self) -> list[str]:
         evals = ["eval_return"] + [f"eval_{s}" for s in self.task.eval_suites() if s != "eval"]
-        bandit = ["arm0_count", "arm1_count", "arm0_value", "arm1_value"] if self.cfg.method == "edison" else []
-        return (["iteration", "env_steps", "wall_s", "env_steps_per_s", "train_return", "train_return_max"]
-                + evals + ["top1_return", "topk_mean", "p", "frac_scratch", "buffer_size", "buffer_best_value",
-                           "trajectories", "unique_designs", "failed_designs", "unstable_episodes"] + PPO_STATS + bandit + ["sample_s", "update_s", "eval_s"])
+        bandit = ["arm0_count", "arm1_count", "arm0_value", "arm1_value"] if self._bandit_columns() else []
+        return (["iteration", "env_steps", "reeval_steps", "wall_s", "env_steps_per_s", "train_return",
+                 "train_return_max"]
+                + evals + ["top1_return", "topk_mean", "p", "frac_scratch", "buffer_size", "buffer_effective",
+                           "buffer_best_value", "trajectories", "unique_designs", "distinct_share", "failed_designs",
+                           "unstable_episodes"] + PPO_STATS + bandit + ["sample_s", "update_s", "eval_s"])
+
+    def _bandit_columns(self) -> bool:
+        return self.cfg.method == "edison" and self.fixed_design is None
 
     def _open_outputs(self) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -248,6 +293,9 @@ class Trainer:
             self._writer = None
         self.log.info("start at iteration %d (%d env steps): %s", self.iteration, self.env_steps,
                       json.dumps(self.cfg.to_json()))
+        if self.fixed_design is not None:
+            self.log.info("control only, on the fixed design %s: no design steps, no design-policy update, "
+                          "bandits and buffer unused", self.task.describe_design(self.fixed_design))
         for p in stale:
             self.log.info("removed %s, a file whose writer was killed mid-write", p.relative_to(self.run_dir))
 
@@ -305,7 +353,7 @@ class Trainer:
             old.unlink()
         for rank, r in enumerate(self.ranked, start=1):
             atomic_write_json(d / f"best_{rank}.json", {
-                "rank": rank, "eval_return": r.eval_return, "buffer_value": r.buffer_value,
+                "rank": rank, "eval_return": r.eval_return, "buffer_value": r.buffer_value, "reeval_score": r.score,
                 "description": self.task.describe_design(r.design), "design": self.task.design_to_json(r.design),
             })
             matplotlib.image.imsave(d / f"best_{rank}.png", self.task.render_design(r.design))
@@ -320,6 +368,7 @@ class Trainer:
         return {
             "config": self.cfg.to_json(),
             "env_steps": self.env_steps,
+            "reeval_steps": self.reeval_steps,
             "times": dict(self.times),
             "policy": self.policy.state_dict(),
             "optimizer": self.optimizer.state_dict(),
@@ -328,7 +377,7 @@ class Trainer:
             "ppo_rng": _rng_state(self.ppo_rng),
             "metrics": self.metrics,
             "ranked": [{"design": self.task.design_to_json(r.design), "buffer_value": r.buffer_value,
-                        "eval_return": r.eval_return} for r in self.ranked],
+                        "eval_return": r.eval_return, "score": r.score} for r in self.ranked],
             "eval_design": None if self.eval_design is None else self.task.design_to_json(self.eval_design),
         }
 
@@ -336,6 +385,7 @@ class Trainer:
         t = self.task
         self.iteration = int(state["iteration"])
         self.env_steps = int(state["env_steps"])
+        self.reeval_steps = int(state.get("reeval_steps", 0))
         self.times = dict(state["times"])
         self.policy.load_state_dict(state["policy"])
         self.optimizer.load_state_dict(state["optimizer"])
@@ -346,7 +396,7 @@ class Trainer:
         self.ranked = []
         for r in state["ranked"]:
             d = t.design_from_json(r["design"])
-            self.ranked.append(RankedDesign(d, t.design_key(d), r["buffer_value"], r["eval_return"]))
+            self.ranked.append(RankedDesign(d, t.design_key(d), r["buffer_value"], r["eval_return"], r.get("score")))
         self.eval_design = None if state["eval_design"] is None else t.design_from_json(state["eval_design"])
 
     def checkpoint(self) -> Path:
@@ -402,6 +452,8 @@ class Trainer:
             "seed": self.cfg.seed,
             "iterations": self.iteration,
             "env_steps": self.env_steps,
+            "reeval_steps": self.reeval_steps,
+            "control_only": self.fixed_design is not None,
             "wall_s": self.times["wall_s"],
             "env_steps_per_s": self.env_steps / max(train_time, 1e-9),
             "sample_share": self.times["sample_s"] / max(train_time, 1e-9),
@@ -425,6 +477,8 @@ class Trainer:
 
 
 def train(config: Config, run_dir: str | Path, task: DesignTask | None = None, progress: bool = False,
-          backend: str = "local", ray_address: str | None = None) -> dict:
-    """Train one run into ``run_dir`` and return its summary (the Python entry point)."""
-    return Trainer(config, run_dir, task=task, progress=progress, backend=backend, ray_address=ray_address).run()
+          backend: str = "local", ray_address: str | None = None, design: Any = None) -> dict:
+    """Train one run into ``run_dir`` and return its summary (the Python entry point).
+    ``design`` (a design, or a design file): train only the controller, on that design."""
+    return Trainer(config, run_dir, task=task, progress=progress, backend=backend, ray_address=ray_address,
+                   design=design).run()

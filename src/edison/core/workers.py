@@ -50,11 +50,14 @@ class WorkerError(RuntimeError):
 
 
 def make_scheduler(cfg: Any, task: DesignTask) -> DesignScheduler:
-    """The run's design scheduler in its initial state: the buffer holds only the null design."""
+    """The run's design scheduler in its initial state: the buffer holds only the null design
+    (or, for control-only training, only the run's fixed design ``cfg.design``)."""
     buffer = DesignBuffer(cfg.buffer_size, cfg.buffer_temperature, cfg.buffer_ema, task.design_key)
-    buffer.insert(task.null_design(), 0.0)  # B <- {(d_null, 0)}
+    fixed = getattr(cfg, "design", None)
+    fixed = None if fixed is None else task.design_from_json(fixed)
+    buffer.insert(task.null_design() if fixed is None else fixed, 0.0)  # B <- {(d_null, 0)}
     bandits = BanditPopulation(cfg.bandits, cfg.bandit_window, np.random.default_rng([cfg.seed, 2]))
-    return DesignScheduler(cfg.method, cfg.p, buffer, bandits, task.null_design())
+    return DesignScheduler(cfg.method, cfg.p, buffer, bandits, task.null_design(), fixed_design=fixed)
 
 
 def shard_sizes(batch_size: int, workers: int) -> list[int]:

@@ -125,6 +125,10 @@ class RobotTask(DesignTask):
             "num_envs": 32,
             "restart_min": 8,  # start trajectories 8 at a time: batched design-stage calls
             "eval_episodes": 4,
+            # Re-evaluation rounds cost whole episodes (up to 1000 steps): fewer designs, and two
+            # episodes each (deterministic control from nearly the same start varies little).
+            "reeval_top": 20,
+            "reeval_episodes": 2,
         }
 
     # -- designs -------------------------------------------------------------------------------
