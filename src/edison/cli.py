@@ -154,7 +154,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         **metrics,
         "eval_design": {"description": task.describe_design(design), "design": task.design_to_json(design)},
         "top_designs": [
-            {"rank": i + 1, "eval_return": r.eval_return, "buffer_value": r.buffer_value,
+            {"rank": i + 1, "eval_return": r.eval_return, "buffer_value": r.buffer_value, "reeval_score": r.score,
              "description": task.describe_design(r.design), "design": task.design_to_json(r.design)}
             for i, r in enumerate(ranked)
         ],

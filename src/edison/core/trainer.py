@@ -147,6 +147,8 @@ class Trainer:
         steps = self.evaluator.reevaluate(self.policy, self.buffer, cfg.reeval_top, cfg.reeval_episodes,
                                           self.iteration)
         self.reeval_steps += steps
+        self.log.info("iteration %d: re-evaluated the %d best buffered designs, %d episodes each (%d control steps)",
+                      self.iteration, min(cfg.reeval_top, len(self.buffer)), cfg.reeval_episodes, steps)
         return steps
 
     # -- the loop ------------------------------------------------------------------------------
@@ -295,7 +297,7 @@ class Trainer:
                       json.dumps(self.cfg.to_json()))
         if self.fixed_design is not None:
             self.log.info("control only, on the fixed design %s: no design steps, no design-policy update, "
-                          "bandits and buffer unused", self.task.describe_design(self.fixed_design))
+                          "bandits unused, the buffer holds only this design", self.task.describe_design(self.fixed_design))
         for p in stale:
             self.log.info("removed %s, a file whose writer was killed mid-write", p.relative_to(self.run_dir))
 
