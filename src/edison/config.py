@@ -37,7 +37,7 @@ def _float(*, gt: float | None = None, ge: float | None = None, le: float | None
 BIG = 10**12
 
 #: Settings given at the start of a run (its identity); ``--set`` cannot change them.
-FIXED_AT_START = ("task", "method", "p", "seed", "steps", "task_args")
+FIXED_AT_START = ("task", "method", "p", "seed", "steps", "task_args", "design")
 
 
 class Config(BaseModel):
@@ -50,6 +50,8 @@ class Config(BaseModel):
     seed: _int(0, 2**31 - 1) = 0  #: seeds every random stream of the run
     steps: _int(1, BIG) = 150_000  #: environment steps to train for (design steps included)
     task_args: dict[str, Any] = Field(default_factory=dict)  #: keyword arguments of the task
+    #: a fixed design (the task's JSON form): train only the controller on it (no design stage)
+    design: dict[str, Any] | list[Any] | None = None
 
     # sampling
     num_envs: _int(1, 4096) = 16  #: control-env slots stepped together (one batched policy call per tick)
@@ -80,6 +82,9 @@ class Config(BaseModel):
     buffer_size: _int(1, 10**6) = 500  #: design-buffer capacity N
     buffer_temperature: _float(gt=0.0, le=1e6) = 0.5  #: softmax temperature over standardised buffer values
     buffer_ema: _float(gt=0.0, le=1.0) = 0.3  #: weight of a new return when a stored design is refreshed
+    reeval_every: _int(0, BIG) = 5  #: re-evaluate the best buffered designs every this many iterations (0: never)
+    reeval_top: _int(1, 10**6) = 50  #: highest-valued buffered designs re-evaluated per round
+    reeval_episodes: _int(1, 10**4) = 4  #: deterministic episodes per re-evaluated design
     bandits: _int(1, 1000) = 7  #: bandits in the population K
     bandit_window: _int(1, 10**6) = 100  #: recent returns per arm that define its value
 
@@ -102,10 +107,11 @@ class Config(BaseModel):
             raise ValueError(f"num_envs ({self.num_envs}) is more than a worker's share of batch_size "
                              f"({self.batch_size} // {self.workers} workers = {per_worker}): every slot starts a whole "
                              f"trajectory, so lower num_envs or raise batch_size")
-        try:
-            json.dumps(self.task_args, allow_nan=False)
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"task_args must be plain JSON values (no NaN or infinity): {e}") from None
+        for name in ("task_args", "design"):
+            try:
+                json.dumps(getattr(self, name), allow_nan=False)
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"{name} must be plain JSON values (no NaN or infinity): {e}") from None
         return self
 
     def __setattr__(self, name: str, value: Any) -> None:
