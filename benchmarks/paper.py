@@ -16,6 +16,7 @@ the grid; ``--report-only`` rebuilds the report from what has finished.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shlex
 import sys
 from pathlib import Path
@@ -95,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=None, help="seeds per method (default: the experiment's)")
     ap.add_argument("--steps", type=int, default=None, help="env steps per run, every task (default: per task)")
     ap.add_argument("--tasks", default=None, help="comma-separated subset of the experiment's tasks")
+    ap.add_argument("--methods", default=None, help="comma-separated subset of the experiment's method labels")
     ap.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2: both cores of a small machine)")
     ap.add_argument("--results", type=Path, default=None,
                     help="artifacts and report folder (default benchmarks/results/paper/<experiment>)")
@@ -112,6 +114,12 @@ def main(argv: list[str] | None = None) -> int:
     exp = experiments(args.seeds, args.steps, tasks)[args.experiment]
     if tasks is not None and set(tasks) - set(exp.tasks):
         ap.error(f"--tasks {args.tasks}: {args.experiment} runs on {', '.join(exp.tasks)}")
+    if args.methods:
+        labels = [m.strip() for m in args.methods.split(",")]
+        known = {c.label for c in exp.cells}
+        if set(labels) - known:
+            ap.error(f"--methods {args.methods}: {args.experiment} has {', '.join(sorted(known))}")
+        exp = dataclasses.replace(exp, cells=tuple(c for c in exp.cells if c.label in labels))
     command = "python benchmarks/paper.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
     out = args.results or RESULTS / exp.name
     source = out

@@ -263,7 +263,8 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
     results, scratch = Path(results), Path(scratch)
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1 (got {jobs})")
-    todo = [c for c in exp.cells if not is_finished(c, results)]
+    # Seed-major: every method's first seed before any second seed, so a grid cut short compares alike.
+    todo = sorted((c for c in exp.cells if not is_finished(c, results)), key=lambda c: c.seed)
     done_steps = sum(c.steps for c in exp.cells if c not in todo)
     log(f"{exp.name}: {len(exp.cells)} runs, {len(exp.cells) - len(todo)} finished, {len(todo)} to go "
         f"({sum(c.steps for c in todo):,} env steps; {done_steps:,} done), {jobs} at a time")
