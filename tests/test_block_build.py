@@ -77,9 +77,12 @@ def test_build_settings_are_checked_and_the_move_space_is_unchanged_without_empt
         TetrisTask(null_blocks=EMPTY4, design_steps=3)
     with pytest.raises(ValueError, match="unknown shape"):
         TetrisTask(null_blocks=("T", "T", "T", "none"))
-    old = TetrisTask()  # the null design of T blocks, one step of moves
+    old = TetrisTask(width=10, height=20, null_blocks=("T",) * 4, design_steps=1)  # the former default
     assert not old.builds and old.n_design_actions == pieces.N_MOVES
-    assert old.make_policy([32], 0).state_dict().keys() == TetrisTask().make_policy([32], 0).state_dict().keys()
+    assert old.design_observe([old.null_design()], 0)["mask"].shape == (1, 4, pieces.N_MOVES)
+    new = TetrisTask()
+    assert new.builds and new.design_steps == 4 and (new.width, new.height) == (5, 12)
+    assert not new.is_finished(new.null_design())
     assert PatternTask(null_blocks=EMPTY4, design_steps=4).n_design_actions == pieces.N_BUILD_ACTIONS
 
 

@@ -165,7 +165,7 @@ def test_move_function_and_errors():
 # -- the block design task ---------------------------------------------------------------------
 @pytest.fixture
 def task():
-    return TetrisTask(width=6, height=8, design_steps=3)
+    return TetrisTask(width=6, height=8, design_steps=3, null_blocks=("T",) * 4)  # the move-only design space
 
 
 def test_null_design_and_validation(task):

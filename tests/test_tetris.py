@@ -284,6 +284,6 @@ def test_argument_validation_and_suites():
     env = task.make_control_env(2)
     with pytest.raises(ValueError, match="no running episode"):
         env.step(np.array([0]), np.array([0]))
-    env.reset(np.arange(2), [task.null_design()] * 2, [0, 1])
+    env.reset(np.arange(2), [(T, T, T, T)] * 2, [0, 1])
     with pytest.raises(ValueError, match="distinct"):
         env.step(np.array([1, 1]), np.array([0, 0]))

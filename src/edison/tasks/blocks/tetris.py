@@ -7,12 +7,19 @@ straight down from above the board. Each placed piece earns +1, full rows are cl
 that would stick out of the top ends the episode with ``topout_penalty``, and ``max_placements``
 placements end it by the time limit (so the best return is ``max_placements``).
 
-Design: one design step by default. Every tetromino is one cell move away from the null design's
-T blocks, so a single step reaches every design from scratch, and refining a buffered design
-changes it by at most one move per block and trajectory. With more steps the stochastic design
-policy wanders further from the buffered designs it is meant to refine: on the default board,
-seed 0 reached greedy eval 128 within 70k steps with one design step, but was still below −60
-after 100k steps with two or three (``benchmarks/learning_blocks.py`` measures the defaults).
+Design (the paper's design MDP, appendix E.2.1): by default the four blocks start empty and are
+built cell by cell, one square per block and design step, in 4 design steps; refining a buffered
+design moves cells of its finished blocks. The null design (empty blocks) cannot be played, so it
+is not itself an answer.
+
+The default board, 5 wide and 12 tall, is one where the design decides the game, chosen by
+measurement (``benchmarks/tetris_designs.py``: the controller alone trained on each fixed design,
+100k steps, 2 seeds, results in ``benchmarks/results/tetris_designs/``): four T, four L or four J
+blocks are played to the time limit (128), while four O blocks (which an untrained controller
+survives longest with), four S, S Z S Z and the mixed designs top out (−69 to −88). On the old
+10 × 20 board almost any single piece type plays forever; it stays one set of task arguments
+away: ``width=10 height=20 null_blocks=["T","T","T","T"] design_steps=1`` (four T blocks, each
+tetromino one cell move away, one design step).
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ from edison.core.task import ControlEnv, StepResult, check_int
 from edison.tasks.blocks import pieces
 from edison.tasks.blocks.design import (
     DESIGN_CELLS,
+    EMPTY,
     N_BLOCKS,
     BlockDesign,
     BlockDesignTask,
@@ -190,12 +198,12 @@ class TetrisTask(BlockDesignTask):
 
     def __init__(
         self,
-        width: int = 10,
-        height: int = 20,
+        width: int = 5,
+        height: int = 12,
         max_placements: int = 128,
         topout_penalty: float = -100.0,
-        design_steps: int = 1,
-        null_blocks: Sequence[str] = ("T", "T", "T", "T"),
+        design_steps: int = 4,
+        null_blocks: Sequence[str] = (EMPTY,) * N_BLOCKS,
     ):
         super().__init__(design_steps=design_steps, null_blocks=null_blocks)
         check_int("width", width, 3, MAX_WIDTH, "a rotated block can be 3 cells wide; the board is observed cell by cell")
