@@ -180,18 +180,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 def _read_design(task, path: str):
     """A design file: the JSON a run writes in designs/ (``{"design": ...}``) or the bare design."""
-    try:
-        data = json.loads(Path(path).read_text())
-    except OSError as e:
-        raise UsageError(f"cannot read design file {path}: {e.strerror}") from None
-    except json.JSONDecodeError as e:
-        raise UsageError(f"design file {path} is not valid JSON ({e})") from None
+    from edison.core.jsonfile import read_json
+
+    data = read_json(path, "design file", DesignError)
     if isinstance(data, dict) and "design" in data:
         data = data["design"]
     try:
         return task.design_from_json(data)
-    except DesignError as e:
-        raise UsageError(f"design file {path}: {e}") from None
+    except (DesignError, OverflowError, RecursionError) as e:
+        raise DesignError(f"design file {path}: {e}") from None
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:

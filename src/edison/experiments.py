@@ -182,7 +182,7 @@ def grid(tasks: Iterable[str], arms: Sequence[Arm], seeds: int | Sequence[int],
 def _read_json(path: Path) -> dict[str, Any] | None:
     try:
         data = json.loads(path.read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return None
     return data if isinstance(data, dict) else None
 

@@ -39,7 +39,6 @@ not lengthen them past the environment's own limit (construct :class:`RobotDesig
 
 from __future__ import annotations
 
-import json
 import os
 import warnings
 from pathlib import Path
@@ -112,10 +111,9 @@ def load_design(design: Any, task: Any) -> rb.Robot:
         path = Path(design)
         if not path.is_file():
             raise FileNotFoundError(f"design file {path} does not exist")
-        try:
-            design = json.loads(path.read_text(encoding="utf-8"))
-        except ValueError as err:
-            raise DesignError(f"design file {path} is not valid JSON ({err}); the file is corrupt") from None
+        from edison.core.jsonfile import read_json
+
+        design = read_json(path, "design file", DesignError)
         where = f"design file {path}: "
     if isinstance(design, dict) and "design" in design and "bodies" not in design:
         design = design["design"]

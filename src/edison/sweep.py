@@ -97,7 +97,9 @@ def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path,
             "task_args": [list(kv) for kv in task_args]}
     spec_path = out / "sweep.json"
     if spec_path.is_file() and not overwrite:
-        old = json.loads(spec_path.read_text())
+        from edison.core.jsonfile import read_json
+
+        old = read_json(spec_path, "sweep spec")
         if old != spec:
             raise ValueError(f"{out} holds a different sweep ({old}); pass --overwrite or choose another --out")
         lock = lock_folder(out, "sweep")  # the same sweep again: continue it

@@ -46,7 +46,7 @@ def read_marker(folder: Path) -> dict | None:
     """The folder's marker, or None if it has none (or one that is not edison's)."""
     try:
         data = json.loads((Path(folder) / MARKER).read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return None
     if not isinstance(data, dict) or data.get("kind") not in KINDS or not isinstance(data.get("id"), str):
         return None
@@ -105,7 +105,7 @@ def _holder(path: Path) -> str:
     try:
         info = json.loads(path.read_text())
         return f"edison process {int(info['pid'])} on {info['host']} (since {info['since']})"
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
         return "another process"
 
 

@@ -42,6 +42,7 @@ from edison.core.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
+from edison.core.jsonfile import read_json
 from edison.core.evaluate import Evaluator, RankedDesign
 from edison.core.runfolder import FolderLock, is_fresh, lock_folder, write_marker
 from edison.core.ppo import PPOSettings, StageBatch, gae, ppo_update
@@ -418,10 +419,11 @@ class Trainer:
         cfg_path = Path(run_dir) / "config.json"
         if not cfg_path.is_file():
             raise ConfigError(f"{run_dir} has no config.json: it is not an edison run folder")
+        data = read_json(cfg_path, "run config", ConfigError)
         try:
-            return Config.from_json(json.loads(cfg_path.read_text()))
-        except (json.JSONDecodeError, TypeError) as e:
-            raise ConfigError(f"{cfg_path} is not a valid config ({e}); the run cannot be resumed") from None
+            return Config.from_json(data)
+        except ConfigError as e:
+            raise ConfigError(f"run config {cfg_path}: {e}") from None
 
     @classmethod
     def resume(cls, run_dir: str | Path, checkpoint: str | Path | None = None, progress: bool = False,

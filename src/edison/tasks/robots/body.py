@@ -668,6 +668,11 @@ def from_json(data: Any, spec: RobotSpec | str | None = None) -> Robot:
         for k, x in enumerate(u):
             if not _is_number(x):
                 raise DesignError(f"body {i}: attribute {ATTR_NAMES[k]!r} = {x!r} is not a number")
+            try:
+                float(x)
+            except OverflowError:
+                raise DesignError(f"body {i}: attribute {ATTR_NAMES[k]!r} is an integer of {len(str(x))} digits, "
+                                  "too large for a number") from None
         attrs = tuple(float(x) for x in u)
         bodies.append(Body(parent=int(rb["parent"]), depth=int(rb["depth"]), attrs=attrs))  # type: ignore[arg-type]
     return Robot(spec_name=name, bodies=tuple(bodies))

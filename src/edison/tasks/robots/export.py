@@ -31,6 +31,7 @@ import mujoco
 import numpy as np
 
 from edison.core.checkpoint import atomic_write_text
+from edison.core.jsonfile import read_json
 from edison.core.task import DesignError
 from edison.tasks.robots import body as rb
 from edison.tasks.robots.env import raise_until_free, robot_model_xml
@@ -40,17 +41,6 @@ __all__ = ["export_mjcf", "load_best_design", "read_best_entry", "standalone_mjc
 
 
 # -- reading a run folder ------------------------------------------------------------------------
-def _read_json(path: Path, what: str, error: type[ValueError]) -> Any:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as err:
-        raise error(f"cannot read {what} {path}: {err.strerror or err}") from None
-    try:
-        return json.loads(text)
-    except ValueError as err:
-        raise error(f"{what} {path} is not valid JSON ({err}); the file is corrupt") from None
-
-
 def _check_rank(rank: Any) -> int:
     if isinstance(rank, bool) or not isinstance(rank, (int, np.integer)) or rank < 1:
         raise ValueError(f"rank must be an integer >= 1 (1 is the best design); got {rank!r}")
@@ -92,7 +82,7 @@ def read_best_entry(run_dir: str | os.PathLike, rank: int = 1) -> tuple[str, dic
     cfg_path = run / "config.json"
     if not cfg_path.is_file():
         raise ValueError(f"{run} is not an edison run folder: it has no config.json")
-    cfg = _read_json(cfg_path, "run config", ValueError)
+    cfg = read_json(cfg_path, "run config", ValueError)
     if not isinstance(cfg, dict):
         raise ValueError(f"run config {cfg_path} must be a JSON object, got {type(cfg).__name__}")
     name = cfg.get("task")
@@ -114,7 +104,7 @@ def read_best_entry(run_dir: str | os.PathLike, rank: int = 1) -> tuple[str, dic
             "the run has no best designs yet (they are written at each checkpoint)"
         )
         raise DesignError(f"no design of rank {rank} in {run}: {path} does not exist; {found}")
-    entry = _read_json(path, "design file", DesignError)
+    entry = read_json(path, "design file", DesignError)
     if not isinstance(entry, dict) or "design" not in entry:
         raise DesignError(f"design file {path} has no 'design' entry; it is not a best-design file")
     try:
