@@ -18,7 +18,7 @@ from typing import Any
 
 from edison.core.checkpoint import atomic_write_json, list_checkpoints
 from edison.core.meta import parse_method
-from edison.core.runfolder import claim, is_fresh, lock_folder, write_marker
+from edison.core.runfolder import check_path, claim, is_fresh, lock_folder, write_marker
 
 
 def run_folder(out: Path, label: str, seed: int) -> Path:
@@ -72,6 +72,7 @@ def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path,
     from edison.core.workers import WorkerError
 
     out = Path(out)
+    check_path(out)
     runs = plan(methods, seeds)
     # Fail fast, before the folder is touched, on a bad task, task argument, --set value or backend.
     built = make_task(task, **dict(task_args))

@@ -16,6 +16,7 @@ deletes everything else, so the folder is never unlocked between the check and t
 from __future__ import annotations
 
 import datetime
+import errno
 import json
 import os
 import shutil
@@ -142,11 +143,29 @@ def lock_folder(folder: Path, what: str = "run") -> FolderLock:
 
 
 # -- claiming an output folder ----------------------------------------------------------------------
+def os_reason(e: OSError) -> str:
+    """Why a path cannot be used, for a message that says what to change."""
+    if e.errno == errno.ENAMETOOLONG:
+        return "a name in it is too long: a file or folder name has at most 255 bytes"
+    return str(e.strerror or e)
+
+
+def check_path(path: Path, flag: str = "--out") -> None:
+    """``path`` can be looked up (its names are not too long, ...); else :class:`FolderError`."""
+    try:
+        os.lstat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        pass
+    except OSError as e:
+        raise FolderError(f"{flag} {path} cannot be used ({os_reason(e)}); choose another {flag}") from None
+
+
 def check_out(out: Path, overwrite: bool, kind: str = "run") -> None:
     """Whether ``out`` may become a new ``kind`` folder (``--out``); reads only. Raises
     :class:`FolderError` saying why not."""
     out = Path(out)
     flag = "--out"
+    check_path(out, flag)
     if out.is_symlink():
         if overwrite:
             raise FolderError(f"{flag} {out} is a symbolic link; --overwrite does not delete through links: "

@@ -234,6 +234,10 @@ def _check_target(out: Path, overwrite: bool) -> None:
         st = None
     except NotADirectoryError:
         st = None  # a parent is a file: reported below
+    except OSError as e:
+        from edison.core.runfolder import os_reason
+
+        raise ValueError(f"{out} cannot be used ({os_reason(e)}); choose another path") from None
     if st is None:
         for parent in out.parents:
             if os.path.lexists(parent):
