@@ -147,8 +147,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from edison.core.trainer import Trainer
 
     _tasks()
+    if args.episodes is not None and not 1 <= args.episodes <= 10**5:
+        raise UsageError(f"--episodes must be an integer >= 1 and <= 100000 (got {args.episodes}): the episodes "
+                         "each design is evaluated for; leave it out for the run's own eval_episodes")
     trainer = Trainer.resume(args.dir, checkpoint=args.checkpoint)
-    if args.episodes:
+    if args.episodes is not None:
         from edison.core.evaluate import Evaluator
 
         trainer.evaluator = Evaluator(trainer.task, args.episodes, trainer.cfg.top_k, trainer.cfg.seed)
@@ -206,6 +209,9 @@ def cmd_export(args: argparse.Namespace) -> int:
     from edison.tasks.robots.export import export_mjcf
 
     _tasks()
+    from edison.core.runfolder import check_path
+
+    check_path(Path(args.out))
     try:
         path = export_mjcf(args.dir, args.out, rank=args.rank, overwrite=args.overwrite)
     except FileExistsError:
@@ -214,16 +220,31 @@ def cmd_export(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {args.out} is a folder; give a file name such as best.xml") from None
     except NotADirectoryError as e:
         raise UsageError(f"--out {args.out} cannot be written: {e}") from None
+    except OSError as e:
+        raise UsageError(_unwritable(args.out, e)) from None
     print(path)
     return 0
+
+
+def _unwritable(out: str, e: OSError) -> str:
+    from edison.core.runfolder import os_reason
+
+    return f"--out {out} cannot be written ({os_reason(e)}); choose a path in a folder you can write"
 
 
 def cmd_show(args: argparse.Namespace) -> int:
     from edison.show import show_run
 
     _tasks()
-    out = show_run(args.dir, out_dir=args.out, top=args.top, frames=args.frames, fps=args.fps,
-                   episode_seed=args.seed)
+    if args.out is not None:
+        from edison.core.runfolder import check_path
+
+        check_path(Path(args.out))
+    try:
+        out = show_run(args.dir, out_dir=args.out, top=args.top, frames=args.frames, fps=args.fps,
+                       episode_seed=args.seed)
+    except OSError as e:
+        raise UsageError(_unwritable(args.out or str(Path(args.dir) / "show"), e)) from None
     for d in out.get("designs", []):
         d.pop("design", None)  # the full design JSON stays in DIR/designs/
     print(json.dumps(out, indent=2, default=str))
@@ -326,7 +347,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"edison: error: {e}", file=sys.stderr)  # a run's error says where it can continue from
         return 1
     except KeyboardInterrupt:
-        print("edison: interrupted; continue with `edison train --resume DIR`", file=sys.stderr)
+        run = (args.resume or args.out) if args.command == "train" else None
+        how = (f"; continue with `edison train --resume {run}`" if run else
+               "; run the same sweep command to continue it" if args.command == "sweep" else "")
+        print(f"edison: interrupted{how}", file=sys.stderr)
         return 130
 
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import signal
 import traceback
 from dataclasses import dataclass
 from typing import Any, Sequence
@@ -182,6 +183,7 @@ class InlineSampler(Sampler):
 # -- worker processes ---------------------------------------------------------------------------
 def _process_main(conn, config_json: dict[str, Any], index: int) -> None:
     """A worker process: build once, then answer collect requests until told to stop."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle: it stops the workers
     torch.set_num_threads(1)
     try:
         worker = RolloutWorker(config_json, index)
@@ -237,7 +239,17 @@ class ProcessSampler(Sampler):
         parent, child = self._ctx.Pipe()
         p = self._ctx.Process(target=_process_main, args=(child, self.config_json, w), daemon=True,
                               name=f"edison-rollout-{w}")
-        p.start()
+        # The new interpreter inherits an ignored SIGINT, so a Ctrl-C (which reaches the whole process
+        # group) cannot interrupt it even while it starts up; the driver stops its workers itself.
+        try:
+            previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        except ValueError:  # not the main thread: signals are not this thread's to change
+            previous = None
+        try:
+            p.start()
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGINT, previous)
         child.close()
         self._procs[w], self._conns[w] = p, parent
 
