@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import pickle
 import re
 import signal
 from pathlib import Path
@@ -115,15 +116,30 @@ def save_checkpoint(run_dir: Path, iteration: int, state: dict[str, Any], keep: 
     return path
 
 
+def _unreadable(path: Path, err: Exception) -> str:
+    first = (str(err).strip().splitlines() or [""])[0]
+    return (f"checkpoint {path} is corrupt or unreadable ({type(err).__name__}: {first}); "
+            "move it aside to resume from the previous checkpoint")
+
+
 def load_checkpoint(path: Path) -> dict[str, Any]:
     path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"checkpoint {path} does not exist; give an existing checkpoint file "
+                              "(a run keeps them in its checkpoints/ folder)")
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} is not a file; give a checkpoint file such as "
+                              "checkpoints/ckpt_000001.pt")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        if str(err).startswith("Weights only load failed"):  # it names Python objects beyond tensors and plain data
+            raise CheckpointError(
+                f"checkpoint {path} holds something other than edison's checkpoint data (Python objects, which "
+                "could run code when loaded), so it is not loaded; move it out of the checkpoints folder") from None
+        raise CheckpointError(_unreadable(path, err)) from None
     except Exception as err:  # torch raises many kinds for truncated/garbled files
-        raise CheckpointError(
-            f"checkpoint {path} is corrupt or unreadable ({type(err).__name__}: {err}); "
-            "move it aside to resume from the previous checkpoint"
-        ) from None
+        raise CheckpointError(_unreadable(path, err)) from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not an edison checkpoint; move it out of the checkpoints folder")
     if state.get("version") != VERSION:

@@ -443,12 +443,16 @@ class Trainer:
         except (ConfigError, TypeError):
             written = None
         if written != cfg.to_json():
-            raise CheckpointError(f"{checkpoint} was written by a different config than {cfg_path}")
+            raise CheckpointError(f"{checkpoint} was written by a different config than {cfg_path}: "
+                                  f"{_config_difference(written, cfg.to_json())}")
         trainer = cls(cfg, run_dir, task=task, progress=progress, backend=backend, ray_address=ray_address)
+        _check_network(trainer.policy.state_dict(), state.get("policy"), checkpoint)
         try:
             trainer.load_state_dict(state)
         except (KeyError, ValueError, RuntimeError, TypeError) as e:
-            raise CheckpointError(f"checkpoint {checkpoint} does not match this run ({e})") from None
+            first = (str(e).strip().splitlines() or [""])[0]
+            raise CheckpointError(f"checkpoint {checkpoint} does not match this run ({type(e).__name__}: "
+                                  f"{first})") from None
         return trainer
 
     # -- the end -------------------------------------------------------------------------------
@@ -481,6 +485,31 @@ class Trainer:
         except ImportError:
             pass
         return summary
+
+
+def _config_difference(written: dict[str, Any] | None, on_disk: dict[str, Any]) -> str:
+    if written is None:
+        return "the checkpoint's config is not a valid config"
+    keys = [k for k in on_disk if written.get(k) != on_disk[k]]
+    return "; ".join(f"{k} is {json.dumps(written.get(k))} in the checkpoint, {json.dumps(on_disk[k])} in config.json"
+                     for k in keys)
+
+
+def _check_network(current: dict[str, Any], saved: Any, checkpoint: Any) -> None:
+    """The checkpoint's policy has this run's parameters, each of this run's shape."""
+    if not isinstance(saved, dict):
+        raise CheckpointError(f"checkpoint {checkpoint} holds no policy weights; it is not a run's checkpoint")
+    where = f"checkpoint {checkpoint} belongs to another network (a run of another task or config)"
+    for name, value in current.items():
+        if name not in saved:
+            raise CheckpointError(f"{where}: it has no parameter {name!r}, which this run's network has")
+        old = saved[name]
+        if torch.is_tensor(value) and torch.is_tensor(old) and old.shape != value.shape:
+            raise CheckpointError(f"{where}: parameter {name!r} has shape {list(old.shape)} there, "
+                                  f"{list(value.shape)} in this run's network")
+    extra = [k for k in saved if k not in current]
+    if extra:
+        raise CheckpointError(f"{where}: its parameter {extra[0]!r} is not in this run's network")
 
 
 def train(config: Config, run_dir: str | Path, task: DesignTask | None = None, progress: bool = False,
