@@ -30,13 +30,14 @@ def _tasks() -> None:
 def _method(args: argparse.Namespace) -> tuple[str, float | None]:
     from edison.core.meta import check_p, parse_method
 
-    if args.method == "fixed":
+    method = args.method or "edison"
+    if method == "fixed":
         name, p = "fixed", None  # p comes from --p (checked with the rest of the config)
     else:
-        name, p = parse_method(args.method)
+        name, p = parse_method(method)
     if args.p is not None:
         if p is not None and p != args.p:
-            raise UsageError(f"--method {args.method} and --p {args.p} disagree; give p once")
+            raise UsageError(f"--method {method} and --p {args.p} disagree; give p once")
         check_p(args.p)
         p = args.p
     return name, p
@@ -73,11 +74,14 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     _tasks()
     if args.resume:
-        if args.task or args.out:
-            raise UsageError("--resume DIR takes its settings from DIR/config.json; drop --task/--out")
-        if args.workers is not None:
-            raise UsageError("--workers is part of the run's config (it changes the results); a resumed run keeps "
-                             "its own: drop --workers")
+        given = [flag for flag, value in (("--task", args.task), ("--out", args.out), ("--method", args.method),
+                                          ("--p", args.p), ("--seed", args.seed), ("--workers", args.workers),
+                                          ("--set", args.set), ("--task-arg", args.task_arg),
+                                          ("--overwrite", args.overwrite)) if value not in (None, [], False)]
+        if given:
+            raise UsageError(f"--resume DIR continues the run with the settings in DIR/config.json, which a resumed "
+                             f"run keeps (they decide its results): drop {', '.join(given)}; only --steps N may "
+                             "change, to train to N env steps in all")
         _check_backend(args)
         from edison.core.checkpoint import list_checkpoints
 
@@ -86,13 +90,18 @@ def cmd_train(args: argparse.Namespace) -> int:
             # Stopped before its first checkpoint: nothing to keep, so the run starts over.
             print(f"edison: {args.resume} has no checkpoint yet; starting the run from the beginning",
                   file=sys.stderr)
-            trainer = Trainer(Trainer.read_config(args.resume), args.resume, progress=not args.quiet,
-                              backend=args.backend, ray_address=args.ray_address)
+            cfg = Trainer.read_config(args.resume)
+            if args.steps is not None:
+                cfg.steps = args.steps
+            trainer = Trainer(cfg, args.resume, progress=not args.quiet, backend=args.backend,
+                              ray_address=args.ray_address)
         else:
             trainer = Trainer.resume(args.resume, checkpoint=args.checkpoint, progress=not args.quiet,
-                                     backend=args.backend, ray_address=args.ray_address)
+                                     backend=args.backend, ray_address=args.ray_address, steps=args.steps)
         if trainer.env_steps >= trainer.cfg.steps:
             with trainer.locked():
+                if args.steps is not None:
+                    trainer.write_config()
                 summary = trainer.finish()
         else:
             summary = trainer.run()
@@ -105,7 +114,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     # Everything is checked (method, config, task and its arguments, backend) before the run
     # folder is claimed: an --overwrite with a bad input leaves the old run as it was.
     method, p = _method(args)
-    user: dict[str, Any] = {"task": args.task, "method": method, "p": p, "seed": args.seed}
+    user: dict[str, Any] = {"task": args.task, "method": method, "p": p, "seed": 0 if args.seed is None else args.seed}
     if args.steps is not None:
         user["steps"] = args.steps
     if args.workers is not None:
@@ -265,12 +274,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train one run (or --resume one)")
     t.add_argument("--task", help="task name (tetris, pattern, ...)")
-    t.add_argument("--method", default="edison", help="edison | transform2act | exploit | fixed (with --p) | fixed:P")
+    t.add_argument("--method", default=None,
+                   help="edison (default) | transform2act | exploit | fixed (with --p) | fixed:P")
     t.add_argument("--p", type=float, default=None, help="design-from-scratch probability of method fixed")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--steps", type=int, default=None, help="environment steps to train (task default otherwise)")
+    t.add_argument("--seed", type=int, default=None, help="seed of every random stream (default 0)")
+    t.add_argument("--steps", type=int, default=None,
+                   help="environment steps to train (task default otherwise); with --resume: the run's new total")
     t.add_argument("--out", help="run folder to create")
-    t.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its newest checkpoint")
+    t.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its newest checkpoint "
+                                                   "(with --steps N: extend or shorten it to N env steps)")
     t.add_argument("--checkpoint", help="with --resume/eval: a specific checkpoint file")
     t.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")

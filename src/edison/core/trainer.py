@@ -279,10 +279,13 @@ class Trainer:
                 + evals + ["top1_return", "topk_mean", "p", "frac_scratch", "buffer_size", "buffer_best_value",
                            "trajectories", "unique_designs", "failed_designs", "unstable_episodes"] + PPO_STATS + bandit + ["sample_s", "update_s", "eval_s"])
 
+    def write_config(self) -> None:
+        atomic_write_json(self.run_dir / "config.json", self.cfg.to_json())
+
     def _open_outputs(self) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         stale = remove_stale_temporaries(self.run_dir)  # left by a writer killed mid-write
-        atomic_write_json(self.run_dir / "config.json", self.cfg.to_json())
+        self.write_config()
         handler = logging.FileHandler(self.run_dir / "train.log")
         handler.setFormatter(logging.Formatter("%(asctime)s %(message)s"))
         self.log.handlers = [handler]
@@ -427,11 +430,19 @@ class Trainer:
 
     @classmethod
     def resume(cls, run_dir: str | Path, checkpoint: str | Path | None = None, progress: bool = False,
-               task: DesignTask | None = None, backend: str = "local", ray_address: str | None = None) -> "Trainer":
-        """Rebuild a run from its folder and its newest (or the given) checkpoint."""
+               task: DesignTask | None = None, backend: str = "local", ray_address: str | None = None,
+               steps: int | None = None) -> "Trainer":
+        """Rebuild a run from its folder and its newest (or the given) checkpoint. ``steps`` sets a
+        new total of env steps (the run then trains on to it; ``run()`` writes it into
+        ``config.json``); fewer than the checkpoint has done raise :class:`ConfigError`.
+
+        ``steps`` is the one setting a checkpoint may differ in from ``config.json``: a run
+        extended from an older checkpoint trains on to the total of ``config.json``."""
         run_dir = Path(run_dir)
         cfg_path = run_dir / "config.json"
         cfg = cls.read_config(run_dir)
+        if steps is not None:
+            cfg.steps = steps
         if checkpoint is None:
             found = list_checkpoints(run_dir)
             if not found:
@@ -440,11 +451,16 @@ class Trainer:
         state = load_checkpoint(Path(checkpoint))
         try:  # compared with defaults filled in, so runs from before a setting existed still load
             written = Config.from_json(state.get("config")).to_json()
+            written["steps"] = cfg.steps
         except (ConfigError, TypeError):
             written = None
         if written != cfg.to_json():
             raise CheckpointError(f"{checkpoint} was written by a different config than {cfg_path}: "
                                   f"{_config_difference(written, cfg.to_json())}")
+        done = state.get("env_steps")
+        if steps is not None and isinstance(done, int) and steps < done:
+            raise ConfigError(f"--steps {steps} is fewer than the {done} env steps the run has already done "
+                              f"(iteration {state.get('iteration')}); give --steps {done} or more")
         trainer = cls(cfg, run_dir, task=task, progress=progress, backend=backend, ray_address=ray_address)
         _check_network(trainer.policy.state_dict(), state.get("policy"), checkpoint)
         try:
