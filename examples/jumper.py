@@ -127,11 +127,12 @@ def main() -> None:
     ap.add_argument("--method", default="edison")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="runs/jumper")
+    ap.add_argument("--overwrite", action="store_true", help="replace an earlier run in --out")
     args = ap.parse_args()
     task = JumperTask()
     cfg = resolve(task.train_defaults, {"task": "jumper", "method": args.method, "seed": args.seed,
                                         "steps": args.steps})
-    summary = train(cfg, args.out, task=task, progress=True)
+    summary = train(cfg, args.out, task=task, progress=True, overwrite=args.overwrite)
     print(f"eval return {summary['eval_return']:.3f}, best design: {summary['best_design']}")
 
 

@@ -17,7 +17,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from edison.core.meta import METHODS
+from edison.core.meta import METHODS, parse_method
 
 __all__ = ["Config", "ConfigError", "FIXED_AT_START", "apply_overrides", "resolve"]
 
@@ -91,10 +91,23 @@ class Config(BaseModel):
     keep_checkpoints: _int(1, 10**4) = 3  #: newest checkpoints kept on disk
     torch_threads: _int(1, 1024) = 1  #: torch intra-op threads of this run
 
+    @model_validator(mode="before")
+    @classmethod
+    def _fixed_with_p(cls, data: Any) -> Any:
+        """``method="fixed:P"`` is method ``fixed`` with ``p=P``, as on the command line."""
+        method = data.get("method") if isinstance(data, dict) else None
+        if isinstance(method, str) and method.startswith("fixed:"):
+            name, p = parse_method(method)  # ValueError: p is not a number or not in [0, 1]
+            if data.get("p") is not None and data["p"] != p:
+                raise ValueError(f"method {method!r} and p {data['p']!r} disagree; give p once")
+            data = {**data, "method": name, "p": p}
+        return data
+
     @model_validator(mode="after")
     def _together(self) -> "Config":
         if self.method == "fixed" and self.p is None:
-            raise ValueError("method 'fixed' needs p: pass --p P with P in [0, 1] (or --method fixed:P)")
+            raise ValueError("method 'fixed' needs p in [0, 1]: give p (--p P) or write the method as fixed:P, "
+                             "e.g. fixed:0.5")
         if self.method != "fixed" and self.p is not None:
             raise ValueError(f"p is only used by method 'fixed' (method is {self.method!r}); drop --p")
         per_worker = self.batch_size // self.workers

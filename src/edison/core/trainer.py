@@ -529,6 +529,14 @@ def _check_network(current: dict[str, Any], saved: Any, checkpoint: Any) -> None
 
 
 def train(config: Config, run_dir: str | Path, task: DesignTask | None = None, progress: bool = False,
-          backend: str = "local", ray_address: str | None = None) -> dict:
-    """Train one run into ``run_dir`` and return its summary (the Python entry point)."""
-    return Trainer(config, run_dir, task=task, progress=progress, backend=backend, ray_address=ray_address).run()
+          backend: str = "local", ray_address: str | None = None, overwrite: bool = False) -> dict:
+    """Train one run into ``run_dir`` and return its summary (the Python entry point).
+
+    ``run_dir`` must be new or empty, as ``edison train --out`` wants it: a folder that holds
+    another run raises :class:`~edison.core.runfolder.FolderError` (continue that run with
+    :meth:`Trainer.resume`); ``overwrite=True`` replaces a run folder edison made."""
+    from edison.core.runfolder import claim
+
+    trainer = Trainer(config, run_dir, task=task, progress=progress, backend=backend, ray_address=ray_address)
+    with claim(Path(run_dir), overwrite, "run"):
+        return trainer.run()
