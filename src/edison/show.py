@@ -8,8 +8,12 @@
                     (deterministic), one frame per control step, for at most ``frames`` steps;
 ``best.mp4``        the same frames, only when ``imageio-ffmpeg`` is installed.
 
-Outputs of an earlier call with these names are removed first. ``show_run`` returns what it
-wrote and why anything was skipped (see :func:`show_run`).
+Each file is written whole and then moved into place, so a reader never sees half a picture.
+The folder keeps a list of what ``show_run`` wrote, ``.edison-show.json`` (names and SHA-256
+hashes): of an earlier call's outputs, those the new call does not write again are removed at its
+end, if they are still as written; no other file is ever deleted, whatever its name (``out_dir``
+may be any folder). ``show_run`` returns what it wrote and why anything was skipped (see
+:func:`show_run`).
 
 Ranking
 -------
@@ -72,7 +76,10 @@ imported without a usable ``MUJOCO_GL``), run ``show_run`` in a fresh one.
 
 from __future__ import annotations
 
+import hashlib
 import importlib
+import io
+import json
 import os
 import sys
 import time
@@ -451,7 +458,7 @@ def _palette_for(frames: list[np.ndarray]):
     return out
 
 
-def _write_gif(path: Path, frames: list[np.ndarray], fps: float) -> int:
+def _write_gif(path: Path, frames: list[np.ndarray], fps: float, written: dict[str, str]) -> int:
     """Writes the GIF; returns the frame duration in milliseconds (GIFs count hundredths of a
     second, and viewers slow frames under 20 ms down, so 50 fps is the fastest)."""
     from PIL import Image
@@ -459,31 +466,83 @@ def _write_gif(path: Path, frames: list[np.ndarray], fps: float) -> int:
     ms = max(20, int(round(1000.0 / fps / 10.0)) * 10)
     palette = _palette_for(frames)
     pics = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
-    pics[0].save(path, save_all=True, append_images=pics[1:], duration=ms, loop=0, optimize=False)
+    buf = io.BytesIO()
+    pics[0].save(buf, format="GIF", save_all=True, append_images=pics[1:], duration=ms, loop=0, optimize=False)
+    _put(path, buf.getvalue(), written)
     return ms
 
 
-def _write_mp4(path: Path, frames: list[np.ndarray], fps: float) -> None:
+def _write_mp4(path: Path, frames: list[np.ndarray], fps: float, written: dict[str, str]) -> None:
     import imageio_ffmpeg
 
     h, w = frames[0].shape[:2]
     ph, pw = h + h % 2, w + w % 2  # yuv420p wants even sides
-    writer = imageio_ffmpeg.write_frames(str(path), (pw, ph), fps=float(fps), macro_block_size=1,
-                                         pix_fmt_in="rgb24", pix_fmt_out="yuv420p")
-    writer.send(None)
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")  # ffmpeg reads the format off the suffix
     try:
-        buf = np.zeros((ph, pw, 3), dtype=np.uint8)
-        for f in frames:
-            buf[:h, :w] = f
-            writer.send(np.ascontiguousarray(buf))
+        writer = imageio_ffmpeg.write_frames(str(tmp), (pw, ph), fps=float(fps), macro_block_size=1,
+                                             pix_fmt_in="rgb24", pix_fmt_out="yuv420p")
+        writer.send(None)
+        try:
+            buf = np.zeros((ph, pw, 3), dtype=np.uint8)
+            for f in frames:
+                buf[:h, :w] = f
+                writer.send(np.ascontiguousarray(buf))
+        finally:
+            writer.close()
+        _put(path, tmp.read_bytes(), written)
     finally:
-        writer.close()
+        tmp.unlink(missing_ok=True)
 
 
-def _save_png(path: Path, img: np.ndarray) -> None:
+def _save_png(path: Path, img: np.ndarray, written: dict[str, str]) -> None:
     from PIL import Image
 
-    Image.fromarray(_as_rgb(img)).save(path)
+    buf = io.BytesIO()
+    Image.fromarray(_as_rgb(img)).save(buf, format="PNG")
+    _put(path, buf.getvalue(), written)
+
+
+# -- the files it wrote ---------------------------------------------------------------------------------
+MANIFEST = ".edison-show.json"
+
+
+def _put(path: Path, data: bytes, written: dict[str, str]) -> None:
+    """Replace ``path`` with ``data`` atomically and remember it (name -> SHA-256) as written here."""
+    from edison.core.checkpoint import atomic_write_bytes
+
+    atomic_write_bytes(path, data)
+    written[path.name] = hashlib.sha256(data).hexdigest()
+
+
+def _earlier(out: Path) -> dict[str, str]:
+    """The files an earlier call wrote into ``out`` (name -> SHA-256); {} if none are known."""
+    try:
+        files = json.loads((out / MANIFEST).read_text(encoding="utf-8")).get("files", {})
+    except (OSError, ValueError, RecursionError, AttributeError):
+        return {}
+    return {k: v for k, v in files.items() if isinstance(k, str) and isinstance(v, str) and "/" not in k} \
+        if isinstance(files, dict) else {}
+
+
+def _settle(out: Path, earlier: dict[str, str], written: dict[str, str], complete: bool) -> None:
+    """After a complete call, remove the earlier call's outputs not written again, where they are
+    still as written (a file changed since is someone's, and stays); then record what is ours."""
+    from edison.core.checkpoint import atomic_write_json
+
+    keep = dict(written)
+    for name, digest in earlier.items():
+        if name in written:
+            continue
+        path = out / name
+        try:
+            ours = path.is_file() and not path.is_symlink() and hashlib.sha256(path.read_bytes()).hexdigest() == digest
+        except OSError:
+            ours = False
+        if ours and complete:
+            path.unlink()
+        elif ours:
+            keep[name] = digest  # still ours: a later complete call may remove it
+    atomic_write_json(out / MANIFEST, {"files": keep})
 
 
 # -- the run --------------------------------------------------------------------------------------------
@@ -561,9 +620,7 @@ def show_run(
     suite = suite or task.eval_suites()[0]
     out = Path(out_dir) if out_dir is not None else run_dir / SHOW_DIR
     out.mkdir(parents=True, exist_ok=True)
-    for old in [*out.glob("design_*.png"), out / GIF_NAME, out / MP4_NAME]:
-        if old.is_file():
-            old.unlink()
+    earlier, written, complete = _earlier(out), {}, False
 
     if rerank or not trainer.ranked:
         trainer.evaluator.top_k = top
@@ -616,7 +673,7 @@ def show_run(
             if img is None:
                 img = task.render_design(r.design)
             path = out / f"design_{k}.png"
-            _save_png(path, img)
+            _save_png(path, img, written)
             result["pngs"].append(str(path))
             result["designs"].append({
                 "rank": k, "png": str(path), "eval_return": float(r.eval_return),
@@ -674,7 +731,7 @@ def show_run(
             draw_s += time.perf_counter() - t0
             result["render_s_per_frame"] = draw_s / n
             gif = out / GIF_NAME
-            result["frame_ms"] = _write_gif(gif, images, fps)
+            result["frame_ms"] = _write_gif(gif, images, fps, written)
             result["gif"] = str(gif)
             if fps > 50:
                 result["notes"].append(f"GIF frames last at least 20 ms: {GIF_NAME} plays at 50 fps, not {fps:g}")
@@ -684,14 +741,16 @@ def show_run(
                 result["skipped"][MP4_NAME] = "imageio-ffmpeg is not installed"
             else:
                 try:
-                    _write_mp4(out / MP4_NAME, images, fps)
+                    _write_mp4(out / MP4_NAME, images, fps, written)
                     result["mp4"] = str(out / MP4_NAME)
                 except Exception as err:  # ffmpeg missing or failing: the GIF stands alone
                     result["skipped"][MP4_NAME] = f"ffmpeg failed: {type(err).__name__}: {err}"
         else:
             result["skipped"][GIF_NAME] = why_not
             result["skipped"][MP4_NAME] = why_not
+        complete = True
     finally:
         if camera:
             camera[0].close()
+        _settle(out, earlier, written, complete)
     return result
