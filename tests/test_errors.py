@@ -265,6 +265,23 @@ def test_resume_with_more_steps_extends_the_run_exactly(tmp_path, capsys):
     assert json.loads((short / "summary.json").read_text())["env_steps"] == int(extended[-1]["env_steps"])
 
 
+def test_an_extended_run_differs_from_one_run_only_by_the_shorter_runs_final_evaluation(tmp_path, capsys):
+    every3 = [*TINY, "--set", "eval_every=3"]
+    short, long = tmp_path / "short", tmp_path / "long"
+    assert main(["train", "--task", "tetris", "--seed", "1", "--steps", "1000", "--out", str(short), *every3]) == 0
+    last = len(rows(short))
+    assert last % 3 != 0  # the shorter run's final evaluation is one the longer run does not make
+    assert main(["train", "--resume", str(short), "--steps", "2000", "--quiet"]) == 0
+    assert main(["train", "--task", "tetris", "--seed", "1", "--steps", "2000", "--out", str(long), *every3]) == 0
+    capsys.readouterr()
+    a, b = rows(short), rows(long)
+    evals = [k for k in a[0] if k.startswith("eval_") or k in ("top1_return", "topk_mean")]
+    assert a[last - 1]["eval_return"] != "" and b[last - 1]["eval_return"] == ""
+    assert [{k: v for k, v in r.items() if k not in evals} for r in a] == \
+        [{k: v for k, v in r.items() if k not in evals} for r in b]
+    assert a[:last - 1] + a[last:] == b[:last - 1] + b[last:]
+
+
 # -- 13. the Python API ---------------------------------------------------------------------------------
 def test_api_train_refuses_a_folder_with_another_run(made_run, tmp_path):
     from edison.config import Config
