@@ -153,7 +153,15 @@ class Trainer:
         except OSError as e:
             raise self._output_error(e) from None
         except WorkerError as e:
-            raise WorkerError(f"{e}\n{self._where_to_continue()}") from None
+            first, _, detail = str(e).partition("\n")
+            if detail.strip():  # the worker's traceback: for the log, not the one-line message
+                try:
+                    with open(self.run_dir / "train.log", "a", encoding="utf-8") as f:
+                        f.write(f"{first}\n{detail.rstrip()}\n")
+                    first += f" (the worker's traceback is in {self.run_dir / 'train.log'})"
+                except OSError:
+                    pass
+            raise WorkerError(f"{first}; {self._where_to_continue()}") from None
 
     def locked(self) -> FolderLock:
         """Create the run folder if needed and lock it for writing (``with trainer.locked(): ...``);
