@@ -350,3 +350,17 @@ def test_a_failing_worker_is_one_line_and_its_traceback_goes_to_the_log(tmp_path
     assert "could not start: RuntimeError: no env in a worker" in msg and str(out / "train.log") in msg
     log = (out / "train.log").read_text()
     assert "Traceback" in log and "no env in a worker" in log
+
+
+# -- command-line syntax --------------------------------------------------------------------------------
+@pytest.mark.parametrize("argv,needle", [
+    (["train", "--resume", "R", "--design", "d.json"], "--design"),
+    (["train", "--task", "tetris", "--steps", "many"], "--steps"),
+    (["eval"], "dir"),
+    (["nonsense"], "nonsense"),
+])
+def test_bad_command_line_syntax_is_one_line(capsys, argv, needle):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    msg = one_error(capsys, info.value.code)
+    assert needle in msg and "--help" in msg

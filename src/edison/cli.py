@@ -1,8 +1,10 @@
 """The ``edison`` command: train, resume, eval, sweep, report.
 
 Every user error (unknown task or method, p outside [0, 1], an existing output folder, a corrupt
-checkpoint, ...) ends with one ``edison: error: ...`` line that says what to change, and exit
-code 2. Nothing on disk is touched before the input has been checked.
+checkpoint, a file that is not JSON, ...) ends with one ``edison: error: ...`` line that says
+what to change, and exit code 2; a run that fails (a full disk, a failing worker) ends with one
+such line and exit code 1, Ctrl-C with exit code 130. The known exceptions become those lines in
+:func:`main` alone. Nothing on disk is touched before the input has been checked.
 """
 
 from __future__ import annotations
@@ -253,7 +255,10 @@ def cmd_show(args: argparse.Namespace) -> int:
         out = show_run(args.dir, out_dir=args.out, top=args.top, frames=args.frames, fps=args.fps,
                        episode_seed=args.seed)
     except OSError as e:
-        raise UsageError(_unwritable(args.out or str(Path(args.dir) / "show"), e)) from None
+        out = args.out or str(Path(args.dir) / "show")
+        if e.filename is not None and not str(e.filename).startswith(out):
+            raise  # not a file of --out: reported as a file edison cannot use
+        raise UsageError(_unwritable(out, e)) from None
     for d in out.get("designs", []):
         d.pop("design", None)  # the full design JSON stays in DIR/designs/
     print(json.dumps(out, indent=2, default=str))
@@ -268,8 +273,15 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """Command-line syntax errors are one line too, pointing at --help instead of printing the usage."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"edison: error: {message} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="edison", description="Design and control with reinforcement learning (EDiSon).")
+    ap = _Parser(prog="edison", description="Design and control with reinforcement learning (EDiSon).")
     sub = ap.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train one run (or --resume one)")
@@ -357,6 +369,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     except WorkerError as e:
         print(f"edison: error: {e}", file=sys.stderr)  # a run's error says where it can continue from
+        return 1
+    except OSError as e:  # a file the command needs and cannot use, where no other message names it
+        from edison.core.runfolder import os_reason
+
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"edison: error: cannot use {where}{os_reason(e)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         run = (args.resume or args.out) if args.command == "train" else None
