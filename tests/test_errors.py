@@ -240,6 +240,13 @@ def test_resume_refuses_flags_that_cannot_change(run, capsys, flags, needle):
     assert (run / "metrics.csv").read_text() == before
 
 
+def test_checkpoint_without_resume_is_refused(tmp_path, capsys):
+    out = tmp_path / "new"
+    msg = one_error(capsys, main(["train", "--task", "tetris", "--checkpoint", "c.pt", "--out", str(out), *TINY]))
+    assert "--checkpoint" in msg and "--resume" in msg
+    assert not out.exists()
+
+
 def test_resume_with_fewer_steps_than_done_is_refused(run, capsys):
     before = (run / "metrics.csv").read_text()
     msg = one_error(capsys, main(["train", "--resume", str(run), "--steps", "600", "--quiet"]))

@@ -109,6 +109,9 @@ def cmd_train(args: argparse.Namespace) -> int:
             summary = trainer.run()
         print(json.dumps(summary, indent=2))
         return 0
+    if args.checkpoint:
+        raise UsageError("--checkpoint FILE goes with --resume DIR (a new run starts from no checkpoint): drop it, "
+                         "or add --resume")
     if not args.task:
         raise UsageError("--task is required (or --resume DIR)")
     if not args.out:
@@ -255,10 +258,10 @@ def cmd_show(args: argparse.Namespace) -> int:
         out = show_run(args.dir, out_dir=args.out, top=args.top, frames=args.frames, fps=args.fps,
                        episode_seed=args.seed)
     except OSError as e:
-        out = args.out or str(Path(args.dir) / "show")
-        if e.filename is not None and not str(e.filename).startswith(out):
+        folder = args.out or str(Path(args.dir) / "show")
+        if e.filename is not None and not str(e.filename).startswith(folder):
             raise  # not a file of --out: reported as a file edison cannot use
-        raise UsageError(_unwritable(out, e)) from None
+        raise UsageError(_unwritable(folder, e)) from None
     for d in out.get("designs", []):
         d.pop("design", None)  # the full design JSON stays in DIR/designs/
     print(json.dumps(out, indent=2, default=str))
