@@ -1,8 +1,10 @@
 """The ``edison`` command: train, resume, eval, sweep, report.
 
 Every user error (unknown task or method, p outside [0, 1], an existing output folder, a corrupt
-checkpoint, ...) ends with one ``edison: error: ...`` line that says what to change, and exit
-code 2. Nothing on disk is touched before the input has been checked.
+checkpoint, a file that is not JSON, ...) ends with one ``edison: error: ...`` line that says
+what to change, and exit code 2; a run that fails (a full disk, a failing worker) ends with one
+such line and exit code 1, Ctrl-C with exit code 130. The known exceptions become those lines in
+:func:`main` alone. Nothing on disk is touched before the input has been checked.
 """
 
 from __future__ import annotations
@@ -30,13 +32,14 @@ def _tasks() -> None:
 def _method(args: argparse.Namespace) -> tuple[str, float | None]:
     from edison.core.meta import check_p, parse_method
 
-    if args.method == "fixed":
+    method = args.method or "edison"
+    if method == "fixed":
         name, p = "fixed", None  # p comes from --p (checked with the rest of the config)
     else:
-        name, p = parse_method(args.method)
+        name, p = parse_method(method)
     if args.p is not None:
         if p is not None and p != args.p:
-            raise UsageError(f"--method {args.method} and --p {args.p} disagree; give p once")
+            raise UsageError(f"--method {method} and --p {args.p} disagree; give p once")
         check_p(args.p)
         p = args.p
     return name, p
@@ -73,13 +76,14 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     _tasks()
     if args.resume:
-        if args.task or args.out:
-            raise UsageError("--resume DIR takes its settings from DIR/config.json; drop --task/--out")
-        if args.workers is not None:
-            raise UsageError("--workers is part of the run's config (it changes the results); a resumed run keeps "
-                             "its own: drop --workers")
-        if args.design is not None:
-            raise UsageError("--design is part of the run's config; a resumed run keeps its own design: drop --design")
+        given = [flag for flag, value in (("--task", args.task), ("--out", args.out), ("--method", args.method),
+                                          ("--p", args.p), ("--seed", args.seed), ("--workers", args.workers),
+                                          ("--set", args.set), ("--task-arg", args.task_arg), ("--design", args.design),
+                                          ("--overwrite", args.overwrite)) if value not in (None, [], False)]
+        if given:
+            raise UsageError(f"--resume DIR continues the run with the settings in DIR/config.json, which a resumed "
+                             f"run keeps (they decide its results): drop {', '.join(given)}; only --steps N may "
+                             "change, to train to N env steps in all")
         _check_backend(args)
         from edison.core.checkpoint import list_checkpoints
 
@@ -88,18 +92,26 @@ def cmd_train(args: argparse.Namespace) -> int:
             # Stopped before its first checkpoint: nothing to keep, so the run starts over.
             print(f"edison: {args.resume} has no checkpoint yet; starting the run from the beginning",
                   file=sys.stderr)
-            trainer = Trainer(Trainer.read_config(args.resume), args.resume, progress=not args.quiet,
-                              backend=args.backend, ray_address=args.ray_address)
+            cfg = Trainer.read_config(args.resume)
+            if args.steps is not None:
+                cfg.steps = args.steps
+            trainer = Trainer(cfg, args.resume, progress=not args.quiet, backend=args.backend,
+                              ray_address=args.ray_address)
         else:
             trainer = Trainer.resume(args.resume, checkpoint=args.checkpoint, progress=not args.quiet,
-                                     backend=args.backend, ray_address=args.ray_address)
+                                     backend=args.backend, ray_address=args.ray_address, steps=args.steps)
         if trainer.env_steps >= trainer.cfg.steps:
             with trainer.locked():
+                if args.steps is not None:
+                    trainer.write_config()
                 summary = trainer.finish()
         else:
             summary = trainer.run()
         print(json.dumps(summary, indent=2))
         return 0
+    if args.checkpoint:
+        raise UsageError("--checkpoint FILE goes with --resume DIR (a new run starts from no checkpoint): drop it, "
+                         "or add --resume")
     if not args.task:
         raise UsageError("--task is required (or --resume DIR)")
     if not args.out:
@@ -107,7 +119,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     # Everything is checked (method, config, task and its arguments, backend) before the run
     # folder is claimed: an --overwrite with a bad input leaves the old run as it was.
     method, p = _method(args)
-    user: dict[str, Any] = {"task": args.task, "method": method, "p": p, "seed": args.seed}
+    user: dict[str, Any] = {"task": args.task, "method": method, "p": p, "seed": 0 if args.seed is None else args.seed}
     if args.steps is not None:
         user["steps"] = args.steps
     if args.workers is not None:
@@ -151,8 +163,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from edison.core.trainer import Trainer
 
     _tasks()
+    if args.episodes is not None and not 1 <= args.episodes <= 10**5:
+        raise UsageError(f"--episodes must be an integer >= 1 and <= 100000 (got {args.episodes}): the episodes "
+                         "each design is evaluated for; leave it out for the run's own eval_episodes")
     trainer = Trainer.resume(args.dir, checkpoint=args.checkpoint)
-    if args.episodes:
+    if args.episodes is not None:
         trainer.evaluator = trainer.make_evaluator(args.episodes)
     task = trainer.task
     given = [(path, _read_design(task, path)) for path in args.design]
@@ -205,6 +220,9 @@ def cmd_export(args: argparse.Namespace) -> int:
     from edison.tasks.robots.export import export_mjcf
 
     _tasks()
+    from edison.core.runfolder import check_path
+
+    check_path(Path(args.out))
     try:
         path = export_mjcf(args.dir, args.out, rank=args.rank, overwrite=args.overwrite)
     except FileExistsError:
@@ -213,16 +231,34 @@ def cmd_export(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {args.out} is a folder; give a file name such as best.xml") from None
     except NotADirectoryError as e:
         raise UsageError(f"--out {args.out} cannot be written: {e}") from None
+    except OSError as e:
+        raise UsageError(_unwritable(args.out, e)) from None
     print(path)
     return 0
+
+
+def _unwritable(out: str, e: OSError) -> str:
+    from edison.core.runfolder import os_reason
+
+    return f"--out {out} cannot be written ({os_reason(e)}); choose a path in a folder you can write"
 
 
 def cmd_show(args: argparse.Namespace) -> int:
     from edison.show import show_run
 
     _tasks()
-    out = show_run(args.dir, out_dir=args.out, top=args.top, frames=args.frames, fps=args.fps,
-                   episode_seed=args.seed)
+    if args.out is not None:
+        from edison.core.runfolder import check_path
+
+        check_path(Path(args.out))
+    try:
+        out = show_run(args.dir, out_dir=args.out, top=args.top, frames=args.frames, fps=args.fps,
+                       episode_seed=args.seed)
+    except OSError as e:
+        folder = args.out or str(Path(args.dir) / "show")
+        if e.filename is not None and not str(e.filename).startswith(folder):
+            raise  # not a file of --out: reported as a file edison cannot use
+        raise UsageError(_unwritable(folder, e)) from None
     for d in out.get("designs", []):
         d.pop("design", None)  # the full design JSON stays in DIR/designs/
     print(json.dumps(out, indent=2, default=str))
@@ -237,18 +273,28 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """Command-line syntax errors are one line too, pointing at --help instead of printing the usage."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"edison: error: {message} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="edison", description="Design and control with reinforcement learning (EDiSon).")
+    ap = _Parser(prog="edison", description="Design and control with reinforcement learning (EDiSon).")
     sub = ap.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train one run (or --resume one)")
     t.add_argument("--task", help="task name (tetris, pattern, ...)")
-    t.add_argument("--method", default="edison", help="edison | transform2act | exploit | fixed (with --p) | fixed:P")
+    t.add_argument("--method", default=None,
+                   help="edison (default) | transform2act | exploit | fixed (with --p) | fixed:P")
     t.add_argument("--p", type=float, default=None, help="design-from-scratch probability of method fixed")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--steps", type=int, default=None, help="environment steps to train (task default otherwise)")
+    t.add_argument("--seed", type=int, default=None, help="seed of every random stream (default 0)")
+    t.add_argument("--steps", type=int, default=None,
+                   help="environment steps to train (task default otherwise); with --resume: the run's new total")
     t.add_argument("--out", help="run folder to create")
-    t.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its newest checkpoint")
+    t.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its newest checkpoint "
+                                                   "(with --steps N: extend or shorten it to N env steps)")
     t.add_argument("--checkpoint", help="with --resume/eval: a specific checkpoint file")
     t.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
@@ -327,8 +373,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     except WorkerError as e:
         print(f"edison: error: {e}", file=sys.stderr)  # a run's error says where it can continue from
         return 1
+    except OSError as e:  # a file the command needs and cannot use, where no other message names it
+        from edison.core.runfolder import os_reason
+
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"edison: error: cannot use {where}{os_reason(e)}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
-        print("edison: interrupted; continue with `edison train --resume DIR`", file=sys.stderr)
+        run = (args.resume or args.out) if args.command == "train" else None
+        how = (f"; continue with `edison train --resume {run}`" if run else
+               "; run the same sweep command to continue it" if args.command == "sweep" else "")
+        print(f"edison: interrupted{how}", file=sys.stderr)
         return 130
 
 

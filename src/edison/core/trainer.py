@@ -47,6 +47,7 @@ from edison.core.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
+from edison.core.jsonfile import read_json
 from edison.core.evaluate import Evaluator, RankedDesign
 from edison.core.runfolder import FolderLock, is_fresh, lock_folder, write_marker
 from edison.core.ppo import PPOSettings, StageBatch, gae, ppo_update
@@ -190,7 +191,15 @@ class Trainer:
         except OSError as e:
             raise self._output_error(e) from None
         except WorkerError as e:
-            raise WorkerError(f"{e}\n{self._where_to_continue()}") from None
+            first, _, detail = str(e).partition("\n")
+            if detail.strip():  # the worker's traceback: for the log, not the one-line message
+                try:
+                    with open(self.run_dir / "train.log", "a", encoding="utf-8") as f:
+                        f.write(f"{first}\n{detail.rstrip()}\n")
+                    first += f" (the worker's traceback is in {self.run_dir / 'train.log'})"
+                except OSError:
+                    pass
+            raise WorkerError(f"{first}; {self._where_to_continue()}") from None
 
     def locked(self) -> FolderLock:
         """Create the run folder if needed and lock it for writing (``with trainer.locked(): ...``);
@@ -325,10 +334,13 @@ class Trainer:
     def _bandit_columns(self) -> bool:
         return self.cfg.method == "edison" and self.fixed_design is None
 
+    def write_config(self) -> None:
+        atomic_write_json(self.run_dir / "config.json", self.cfg.to_json())
+
     def _open_outputs(self) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         stale = remove_stale_temporaries(self.run_dir)  # left by a writer killed mid-write
-        atomic_write_json(self.run_dir / "config.json", self.cfg.to_json())
+        self.write_config()
         handler = logging.FileHandler(self.run_dir / "train.log")
         handler.setFormatter(logging.Formatter("%(asctime)s %(message)s"))
         self.log.handlers = [handler]
@@ -470,18 +482,27 @@ class Trainer:
         cfg_path = Path(run_dir) / "config.json"
         if not cfg_path.is_file():
             raise ConfigError(f"{run_dir} has no config.json: it is not an edison run folder")
+        data = read_json(cfg_path, "run config", ConfigError)
         try:
-            return Config.from_json(json.loads(cfg_path.read_text()))
-        except (json.JSONDecodeError, TypeError) as e:
-            raise ConfigError(f"{cfg_path} is not a valid config ({e}); the run cannot be resumed") from None
+            return Config.from_json(data)
+        except ConfigError as e:
+            raise ConfigError(f"run config {cfg_path}: {e}") from None
 
     @classmethod
     def resume(cls, run_dir: str | Path, checkpoint: str | Path | None = None, progress: bool = False,
-               task: DesignTask | None = None, backend: str = "local", ray_address: str | None = None) -> "Trainer":
-        """Rebuild a run from its folder and its newest (or the given) checkpoint."""
+               task: DesignTask | None = None, backend: str = "local", ray_address: str | None = None,
+               steps: int | None = None) -> "Trainer":
+        """Rebuild a run from its folder and its newest (or the given) checkpoint. ``steps`` sets a
+        new total of env steps (the run then trains on to it; ``run()`` writes it into
+        ``config.json``); fewer than the checkpoint has done raise :class:`ConfigError`.
+
+        ``steps`` is the one setting a checkpoint may differ in from ``config.json``: a run
+        extended from an older checkpoint trains on to the total of ``config.json``."""
         run_dir = Path(run_dir)
         cfg_path = run_dir / "config.json"
         cfg = cls.read_config(run_dir)
+        if steps is not None:
+            cfg.steps = steps
         if checkpoint is None:
             found = list_checkpoints(run_dir)
             if not found:
@@ -490,15 +511,24 @@ class Trainer:
         state = load_checkpoint(Path(checkpoint))
         try:  # compared with defaults filled in, so runs from before a setting existed still load
             written = Config.from_json(state.get("config")).to_json()
+            written["steps"] = cfg.steps
         except (ConfigError, TypeError):
             written = None
         if written != cfg.to_json():
-            raise CheckpointError(f"{checkpoint} was written by a different config than {cfg_path}")
+            raise CheckpointError(f"{checkpoint} was written by a different config than {cfg_path}: "
+                                  f"{_config_difference(written, cfg.to_json())}")
+        done = state.get("env_steps")
+        if steps is not None and isinstance(done, int) and steps < done:
+            raise ConfigError(f"--steps {steps} is fewer than the {done} env steps the run has already done "
+                              f"(iteration {state.get('iteration')}); give --steps {done} or more")
         trainer = cls(cfg, run_dir, task=task, progress=progress, backend=backend, ray_address=ray_address)
+        _check_network(trainer.policy.state_dict(), state.get("policy"), checkpoint)
         try:
             trainer.load_state_dict(state)
         except (KeyError, ValueError, RuntimeError, TypeError) as e:
-            raise CheckpointError(f"checkpoint {checkpoint} does not match this run ({e})") from None
+            first = (str(e).strip().splitlines() or [""])[0]
+            raise CheckpointError(f"checkpoint {checkpoint} does not match this run ({type(e).__name__}: "
+                                  f"{first})") from None
         return trainer
 
     # -- the end -------------------------------------------------------------------------------
@@ -535,9 +565,43 @@ class Trainer:
         return summary
 
 
+def _config_difference(written: dict[str, Any] | None, on_disk: dict[str, Any]) -> str:
+    if written is None:
+        return "the checkpoint's config is not a valid config"
+    keys = [k for k in on_disk if written.get(k) != on_disk[k]]
+    return "; ".join(f"{k} is {json.dumps(written.get(k))} in the checkpoint, {json.dumps(on_disk[k])} in config.json"
+                     for k in keys)
+
+
+def _check_network(current: dict[str, Any], saved: Any, checkpoint: Any) -> None:
+    """The checkpoint's policy has this run's parameters, each of this run's shape."""
+    if not isinstance(saved, dict):
+        raise CheckpointError(f"checkpoint {checkpoint} holds no policy weights; it is not a run's checkpoint")
+    where = f"checkpoint {checkpoint} belongs to another network (a run of another task or config)"
+    for name, value in current.items():
+        if name not in saved:
+            raise CheckpointError(f"{where}: it has no parameter {name!r}, which this run's network has")
+        old = saved[name]
+        if torch.is_tensor(value) and torch.is_tensor(old) and old.shape != value.shape:
+            raise CheckpointError(f"{where}: parameter {name!r} has shape {list(old.shape)} there, "
+                                  f"{list(value.shape)} in this run's network")
+    extra = [k for k in saved if k not in current]
+    if extra:
+        raise CheckpointError(f"{where}: its parameter {extra[0]!r} is not in this run's network")
+
+
 def train(config: Config, run_dir: str | Path, task: DesignTask | None = None, progress: bool = False,
-          backend: str = "local", ray_address: str | None = None, design: Any = None) -> dict:
+          backend: str = "local", ray_address: str | None = None, design: Any = None,
+          overwrite: bool = False) -> dict:
     """Train one run into ``run_dir`` and return its summary (the Python entry point).
-    ``design`` (a design, or a design file): train only the controller, on that design."""
-    return Trainer(config, run_dir, task=task, progress=progress, backend=backend, ray_address=ray_address,
-                   design=design).run()
+
+    ``design`` (a design, or a design file): train only the controller, on that design.
+    ``run_dir`` must be new or empty, as ``edison train --out`` wants it: a folder that holds
+    another run raises :class:`~edison.core.runfolder.FolderError` (continue that run with
+    :meth:`Trainer.resume`); ``overwrite=True`` replaces a run folder edison made."""
+    from edison.core.runfolder import claim
+
+    trainer = Trainer(config, run_dir, task=task, progress=progress, backend=backend, ray_address=ray_address,
+                      design=design)
+    with claim(Path(run_dir), overwrite, "run"):
+        return trainer.run()
