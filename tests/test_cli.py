@@ -197,7 +197,8 @@ def test_eval_a_given_design_file_and_bad_design_files(run_dir, tmp_path, capsys
 @pytest.fixture(scope="module")
 def robot_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("robot") / "run"
-    args = ["train", "--task", "locomotion2d", "--seed", "0", "--out", str(out), "--steps", "400", "--quiet"]
+    args = ["train", "--task", "locomotion2d", "--seed", "0", "--out", str(out), "--steps", "400", "--quiet",
+            "--workers", "1"]
     for kv in ("batch_size=200", "num_envs=4", "minibatch=100", "epochs=1", "eval_episodes=1", "top_k=2"):
         args += ["--set", kv]
     for kv in ("max_episode_steps=30", "skeleton_steps=2", "attribute_steps=1"):

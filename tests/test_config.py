@@ -79,3 +79,34 @@ def test_defaults_and_overrides_keep_their_types_and_json_is_standard():
 def test_task_sizes_are_bounded(tmp_path, capsys, arg, needle):
     assert main(["train", "--task", "tetris", "--task-arg", arg, "--out", str(tmp_path / "r"), "--quiet"]) == 2
     assert needle in err(capsys)
+
+
+def test_auto_workers_and_threads_follow_the_cores_and_the_batch():
+    from edison.config import resolve_auto
+
+    c = resolve({}, {"workers": "auto", "torch_threads": "auto", "batch_size": 2048, "num_envs": 16})
+    assert (c.workers, c.torch_threads) == ("auto", "auto")
+    r = resolve_auto(c, cores=16)
+    assert (r.workers, r.torch_threads) == (16, 16)
+    small = resolve_auto(resolve({}, {"workers": "auto", "batch_size": 64, "num_envs": 16}), cores=16)
+    assert small.workers == 4  # each worker's share still fills its num_envs slots
+    assert resolve_auto(c, cores=1).workers == 1
+    fixed = resolve({}, {"workers": 3, "torch_threads": 2})
+    assert resolve_auto(fixed, cores=16) is fixed
+    assert resolve({}, {}).workers == 1 and resolve({}, {}).torch_threads == 1  # the defaults stay 1
+    from edison.tasks.robots.task import RobotTask
+
+    robot = RobotTask("locomotion2d").train_defaults
+    assert (robot["workers"], robot["torch_threads"]) == ("auto", "auto")
+
+
+@pytest.mark.parametrize("pair, needle", [
+    ("workers=many", 'workers must be a positive integer or "auto" (got \'many\')'),
+    ("workers=0", "workers must be >= 1 (got 0)"),
+    ("torch_threads=2.5", 'torch_threads must be a positive integer or "auto" (got 2.5)'),
+    ("learner_device=tpu", "learner_device must be one of: cpu, cuda (got 'tpu')"),
+])
+def test_auto_fields_and_the_device_say_what_they_take(pair, needle):
+    with pytest.raises(ConfigError) as e:
+        resolve({}, {"task": "tetris"}, [pair])
+    assert needle in str(e.value) and str(e.value).count(";") == 0, str(e.value)

@@ -12,7 +12,7 @@ from edison.core.task import make_task
 from edison.core.trainer import TIMING_COLUMNS, Trainer, train
 
 TINY = {"steps": 400, "batch_size": 200, "num_envs": 4, "minibatch": 100, "epochs": 1, "eval_episodes": 1,
-        "top_k": 2, "checkpoint_every": 1}
+        "top_k": 2, "checkpoint_every": 1, "workers": 1, "torch_threads": 1}  # not "auto": the same run everywhere
 TASK_ARGS = {"max_episode_steps": 30, "skeleton_steps": 2, "attribute_steps": 1}
 
 
@@ -49,3 +49,13 @@ def test_robot_run_is_deterministic_and_resumes_exactly(tmp_path):
     Trainer(cfg, tmp_path / "c", task=make_task("locomotion2d", **TASK_ARGS)).run(stop_after=1)
     Trainer.resume(tmp_path / "c", task=make_task("locomotion2d", **TASK_ARGS)).run()
     assert rows(tmp_path / "c") == rows(tmp_path / "a")
+
+
+def test_a_separate_learner_copy_gives_the_default_robot_run(tmp_path):
+    """The graph policy's normalisation statistics live in the sampling policy; a learner copy
+    gets them before each update and ships its weights back after: the same run, digit for digit."""
+    task, cfg = config("locomotion2d", seed=4, steps=600, epochs=2)
+    train(cfg, tmp_path / "a", task=task)
+    Trainer(cfg, tmp_path / "b", task=make_task("locomotion2d", **TASK_ARGS), separate_learner=True).run(stop_after=1)
+    Trainer.resume(tmp_path / "b", task=make_task("locomotion2d", **TASK_ARGS), separate_learner=True).run()
+    assert rows(tmp_path / "b") == rows(tmp_path / "a")

@@ -17,7 +17,7 @@ from edison.show import show_run
 from jumper import JumperTask
 
 ROBOT = {"steps": 400, "batch_size": 200, "num_envs": 4, "minibatch": 100, "epochs": 1, "eval_episodes": 1,
-         "top_k": 2, "restart_min": 1}  # tiny runs start their trajectories one by one
+         "top_k": 2, "restart_min": 1, "workers": 1, "torch_threads": 1}  # tiny runs start their trajectories one by one
 ROBOT_ARGS = {"max_episode_steps": 30, "skeleton_steps": 2, "attribute_steps": 1}
 TETRIS = {"steps": 1500, "batch_size": 500, "minibatch": 250, "epochs": 2, "hidden": [32, 32], "eval_episodes": 2,
           "top_k": 2, "num_envs": 8}

@@ -247,3 +247,60 @@ def test_resume_takes_checkpoints_from_before_a_setting_existed_but_not_other_co
     torch.save(state, ck)
     with pytest.raises(CheckpointError, match="different config"):
         Trainer.resume(run, task=JumperTask())
+
+
+def test_a_separate_learner_copy_gives_the_default_run_to_the_last_digit(tmp_path):
+    """The device path (a learner copy of the policy and Adam, batches moved to it, weights shipped
+    back) run on the CPU: the same metrics, checkpoints and designs as the default."""
+    train(cfg(seed=5), tmp_path / "default", task=JumperTask())
+    tr = Trainer(cfg(seed=5, learner_device="cpu"), tmp_path / "copy", task=JumperTask(), separate_learner=True)
+    assert tr.learner.separate and tr.learner.policy is not tr.policy
+    tr.run()
+    assert rows(tmp_path / "copy") == rows(tmp_path / "default")
+    a = torch.load(list_checkpoints(tmp_path / "default")[-1], weights_only=True)
+    b = torch.load(list_checkpoints(tmp_path / "copy")[-1], weights_only=True)
+    for k in a["policy"]:
+        assert torch.equal(a["policy"][k], b["policy"][k]), k
+    for i, st in a["optimizer"]["state"].items():
+        for k, v in st.items():
+            assert v.device.type == "cpu" and torch.equal(v, b["optimizer"]["state"][i][k]), (i, k)
+
+
+def test_a_run_resumes_across_learners(tmp_path):
+    full = tmp_path / "full"
+    train(cfg(seed=6), full, task=JumperTask())
+    run = tmp_path / "r"
+    Trainer(cfg(seed=6), run, task=JumperTask(), separate_learner=True).run(stop_after=2)
+    Trainer.resume(run, task=JumperTask(), learner_device="cpu").run()  # and back to the default learner
+    assert rows(run) == rows(full)
+    run2 = tmp_path / "r2"
+    Trainer(cfg(seed=6), run2, task=JumperTask()).run(stop_after=2)
+    Trainer.resume(run2, task=JumperTask(), separate_learner=True).run()
+    assert rows(run2) == rows(full)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
+def test_a_cuda_learner_without_cuda_is_one_line_before_anything_is_written(tmp_path, capsys):
+    from edison.cli import main
+
+    out = tmp_path / "run"
+    assert main(["train", "--task", "tetris", "--steps", "2000", "--set", "learner_device=cuda", "--out", str(out),
+                 "--quiet"]) == 2
+    msg = capsys.readouterr().err
+    assert "learner_device 'cuda' needs a CUDA GPU" in msg and msg.count("\n") == 1, msg
+    assert not out.exists()
+
+
+def test_auto_sizes_are_written_as_numbers_and_resume_with_them(tmp_path, monkeypatch):
+    import json
+
+    import edison.config as config_module
+
+    monkeypatch.setattr(config_module, "available_cores", lambda: 1)
+    run = tmp_path / "r"
+    Trainer(cfg(seed=7, workers="auto", torch_threads="auto"), run, task=JumperTask()).run(stop_after=1)
+    on_disk = json.loads((run / "config.json").read_text())
+    assert (on_disk["workers"], on_disk["torch_threads"]) == (1, 1)
+    monkeypatch.setattr(config_module, "available_cores", lambda: 64)  # another machine: the run keeps its numbers
+    tr = Trainer.resume(run, task=JumperTask())
+    assert (tr.cfg.workers, tr.cfg.torch_threads) == (1, 1)

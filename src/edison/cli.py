@@ -66,8 +66,20 @@ def _task(name: str, task_args: dict[str, Any]):
         raise UsageError(str(e)) from None
 
 
+def _resume_device(pairs: list[str]) -> str | None:
+    """A resumed run takes ``--set learner_device=...`` (where it computes) and nothing else."""
+    device = None
+    for pair in pairs:
+        key, _, value = pair.partition("=")
+        if key.strip() != "learner_device":
+            raise UsageError(f"--resume keeps the run's config; only --set learner_device=... may change "
+                             f"(got --set {pair!r})")
+        device = value.strip()
+    return device
+
+
 def cmd_train(args: argparse.Namespace) -> int:
-    from edison.config import resolve
+    from edison.config import apply_overrides, resolve
     from edison.core.runfolder import claim
     from edison.core.trainer import Trainer
 
@@ -79,6 +91,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise UsageError("--workers is part of the run's config (it changes the results); a resumed run keeps "
                              "its own: drop --workers")
         _check_backend(args)
+        device = _resume_device(args.set)
         from edison.core.checkpoint import list_checkpoints
 
         if args.checkpoint is None and (Path(args.resume) / "config.json").is_file() \
@@ -86,11 +99,14 @@ def cmd_train(args: argparse.Namespace) -> int:
             # Stopped before its first checkpoint: nothing to keep, so the run starts over.
             print(f"edison: {args.resume} has no checkpoint yet; starting the run from the beginning",
                   file=sys.stderr)
-            trainer = Trainer(Trainer.read_config(args.resume), args.resume, progress=not args.quiet,
-                              backend=args.backend, ray_address=args.ray_address)
+            cfg = Trainer.read_config(args.resume)
+            if device is not None:
+                cfg = apply_overrides(cfg, [f"learner_device={device}"])
+            trainer = Trainer(cfg, args.resume, progress=not args.quiet, backend=args.backend,
+                              ray_address=args.ray_address)
         else:
             trainer = Trainer.resume(args.resume, checkpoint=args.checkpoint, progress=not args.quiet,
-                                     backend=args.backend, ray_address=args.ray_address)
+                                     backend=args.backend, ray_address=args.ray_address, learner_device=device)
         if trainer.env_steps >= trainer.cfg.steps:
             with trainer.locked():
                 summary = trainer.finish()
@@ -131,6 +147,15 @@ def _backend_args(parser: argparse.ArgumentParser) -> None:
                              "process per worker), inline (every worker in this process, for debugging), ray")
     parser.add_argument("--ray-address", default=None, metavar="ADDRESS",
                         help="with --backend ray: a running cluster (host:port); default: start a local one")
+
+
+def _workers(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expects a number or auto (got {text!r})") from None
 
 
 def _kv(text: str) -> tuple[str, Any]:
@@ -258,7 +283,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
     t.add_argument("--task-arg", action="append", default=[], metavar="KEY=VALUE", help="task constructor argument")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
-    t.add_argument("--workers", type=int, default=None, help="rollout workers (config key workers; default 1)")
+    t.add_argument("--workers", type=_workers, default=None,
+                   help="rollout workers, a number or auto (config key workers; default 1, robot tasks auto)")
     _backend_args(t)
     t.set_defaults(fn=cmd_train)
 

@@ -13,13 +13,15 @@ a bad value raises :class:`ConfigError` with one line per problem, each naming i
 from __future__ import annotations
 
 import json
+import os
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from edison.core.meta import METHODS
 
-__all__ = ["Config", "ConfigError", "FIXED_AT_START", "apply_overrides", "resolve"]
+__all__ = ["Config", "ConfigError", "FIXED_AT_START", "WHERE_IT_RUNS", "apply_overrides", "available_cores",
+           "resolve", "resolve_auto"]
 
 
 class ConfigError(ValueError):
@@ -38,6 +40,8 @@ BIG = 10**12
 
 #: Settings given at the start of a run (its identity); ``--set`` cannot change them.
 FIXED_AT_START = ("task", "method", "p", "seed", "steps", "task_args")
+#: Settings that say where a run computes, not what: a resumed run may change them.
+WHERE_IT_RUNS = ("learner_device",)
 
 
 class Config(BaseModel):
@@ -55,7 +59,7 @@ class Config(BaseModel):
     num_envs: _int(1, 4096) = 16  #: control-env slots stepped together (one batched policy call per tick)
     batch_size: _int(1, 10**8) = 2048  #: steps per PPO iteration (whole trajectories, so slightly more)
     restart_min: _int(1, 4096) = 1  #: free slots that start new trajectories together (all, if fewer slots)
-    workers: _int(1, 1024) = 1  #: rollout workers, each with num_envs slots; the batch is split among them
+    workers: _int(1, 1024) | Literal["auto"] = 1  #: rollout workers, each with num_envs slots; the batch is split among them ("auto": see resolve_auto)
 
     # PPO
     gamma: _float(ge=0.0, le=1.0) = 0.99  #: discount
@@ -89,7 +93,8 @@ class Config(BaseModel):
     top_k: _int(1, 10**4) = 5  #: buffered designs re-evaluated for the top-k scores
     checkpoint_every: _int(1, BIG) = 5  #: iterations between checkpoints (and at the end)
     keep_checkpoints: _int(1, 10**4) = 3  #: newest checkpoints kept on disk
-    torch_threads: _int(1, 1024) = 1  #: torch intra-op threads of this run
+    torch_threads: _int(1, 1024) | Literal["auto"] = 1  #: torch intra-op threads of this run ("auto": see resolve_auto)
+    learner_device: Literal["cpu", "cuda"] = "cpu"  #: where the PPO update runs (rollouts always sample on the CPU)
 
     @model_validator(mode="after")
     def _together(self) -> "Config":
@@ -97,7 +102,7 @@ class Config(BaseModel):
             raise ValueError("method 'fixed' needs p: pass --p P with P in [0, 1] (or --method fixed:P)")
         if self.method != "fixed" and self.p is not None:
             raise ValueError(f"p is only used by method 'fixed' (method is {self.method!r}); drop --p")
-        per_worker = self.batch_size // self.workers
+        per_worker = self.batch_size // (1 if self.workers == "auto" else self.workers)
         if self.num_envs > max(per_worker, 1):
             raise ValueError(f"num_envs ({self.num_envs}) is more than a worker's share of batch_size "
                              f"({self.batch_size} // {self.workers} workers = {per_worker}): every slot starts a whole "
@@ -146,10 +151,52 @@ class Config(BaseModel):
         return self
 
 
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity, which containers and ``taskset`` narrow)."""
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except AttributeError:  # no affinity on this platform
+        return max(os.cpu_count() or 1, 1)
+
+
+def resolve_auto(cfg: Config, cores: int | None = None) -> Config:
+    """``cfg`` with ``workers`` and ``torch_threads`` ``"auto"`` replaced by numbers for ``cores``
+    (default: :func:`available_cores`); unchanged when neither is ``"auto"``.
+
+    The rule: sampling and the update take turns (a worker waits while the driver updates, and
+    the other way round), so each may use every core: ``workers`` = cores, one torch thread
+    each, but no more workers than give each worker a share of the batch of at least
+    ``num_envs`` steps; ``torch_threads`` = cores for the update. A run writes the numbers into
+    its ``config.json``, so it is rebuilt (and resumed) with them on any machine.
+    """
+    if cfg.workers != "auto" and cfg.torch_threads != "auto":
+        return cfg
+    cores = available_cores() if cores is None else max(int(cores), 1)
+    data = cfg.to_json()
+    if cfg.workers == "auto":
+        data["workers"] = max(1, min(cores, 1024, cfg.batch_size // cfg.num_envs))
+    if cfg.torch_threads == "auto":
+        data["torch_threads"] = min(cores, 1024)
+    return Config.build(data)
+
+
 def _message(err: ValidationError, where: str) -> str:
     parts = []
-    for e in err.errors(include_url=False):
+    done: set[str] = set()
+    errors = err.errors(include_url=False)
+    for e in errors:
         loc = ".".join(str(x) for x in e["loc"])
+        field = str(e["loc"][0]) if e["loc"] else ""
+        if field in _AUTO_FIELDS and len(e["loc"]) == 2:  # int | "auto": one message per field, not per branch
+            if field in done:
+                continue
+            done.add(field)
+            bound = next((x for x in errors if x["loc"][:1] == (field,) and x["type"] in _BOUNDS), None)
+            if bound is not None:  # an integer out of range: say the range
+                e, loc = bound, field
+            else:
+                parts.append(f"{field} must be a positive integer or \"auto\" (got {_short(e.get('input'))})")
+                continue
         msg = e["msg"].removeprefix("Value error, ")
         if e["type"] == "extra_forbidden":
             parts.append(f"unknown {where} key {loc!r}; known keys: {', '.join(Config.fields())}")
@@ -158,11 +205,16 @@ def _message(err: ValidationError, where: str) -> str:
         else:
             if e["type"] == "literal_error" and loc == "method":
                 msg = f"must be one of: {', '.join(METHODS)}"
+            elif e["type"] == "literal_error" and loc == "learner_device":
+                msg = "must be one of: cpu, cuda"
             else:
                 msg = _PLAIN.get(e["type"], msg).format(**e.get("ctx", {}))
             parts.append(f"{loc} {msg} (got {_short(e.get('input'))})")
     return "; ".join(parts)
 
+
+_AUTO_FIELDS = ("workers", "torch_threads")
+_BOUNDS = ("greater_than_equal", "less_than_equal")
 
 _PLAIN = {
     "greater_than_equal": "must be >= {ge}", "greater_than": "must be > {gt}",

@@ -145,13 +145,17 @@ def ppo_update(
     ``index_in_stage[i]`` its row in that stage's tensors. Advantages are normalised over the
     whole batch. Returns averaged statistics (approx-KL, clip fraction, entropy, losses,
     explained variance, gradient norm).
+
+    The update runs on the device of the stages' tensors (the policy's): the per-transition
+    arrays and the minibatches' indices go there too; the bookkeeping stays in numpy.
     """
     names = list(stages)
     n = len(old_logp)
+    dev = next(iter(stages.values())).actions.device if stages else torch.device("cpu")
     adv_n = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-    t_old_logp = torch.as_tensor(old_logp, dtype=torch.float32)
-    t_adv = torch.as_tensor(adv_n, dtype=torch.float32)
-    t_ret = torch.as_tensor(returns, dtype=torch.float32)
+    t_old_logp = torch.as_tensor(old_logp, dtype=torch.float32).to(dev)
+    t_adv = torch.as_tensor(adv_n, dtype=torch.float32).to(dev)
+    t_ret = torch.as_tensor(returns, dtype=torch.float32).to(dev)
     groups = [list(g["params"]) for g in optimizer.param_groups]
     sums: dict[str, float] = {}
     count = 0
@@ -163,14 +167,14 @@ def ppo_update(
                 sel = mb[stage_of[mb] == s]
                 if sel.size == 0:
                     continue
-                rows = torch.as_tensor(index_in_stage[sel])
+                rows = torch.as_tensor(index_in_stage[sel]).to(dev)
                 st = stages[name]
                 lp, ent, v = policy.evaluate(name, _take(st.obs, rows), st.actions[rows])
                 parts_logp.append(lp)
                 parts_ent.append(ent)
                 parts_v.append(v)
                 parts_ids.append(sel)
-            ids = torch.as_tensor(np.concatenate(parts_ids))
+            ids = torch.as_tensor(np.concatenate(parts_ids)).to(dev)
             loss, stats = ppo_loss(
                 torch.cat(parts_logp), t_old_logp[ids], t_adv[ids], torch.cat(parts_v), t_ret[ids],
                 torch.cat(parts_ent), settings.clip, settings.vf_coef, settings.ent_coef,

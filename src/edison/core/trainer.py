@@ -17,6 +17,7 @@ writes: see :mod:`edison.core.runfolder`).
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import io
@@ -30,7 +31,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from edison.config import Config, ConfigError
+from edison.config import WHERE_IT_RUNS, Config, ConfigError, resolve_auto
 from edison.core.checkpoint import (
     CheckpointError,
     OutputError,
@@ -87,6 +88,84 @@ def build_optimizer(cfg: Config, policy: Any) -> torch.optim.Adam:
     )
 
 
+def format_duration(seconds: float) -> str:
+    """``42s``, ``7m05s``, ``3h12m``, ``2d04h``."""
+    s = int(round(max(seconds, 0.0)))
+    if s < 60:
+        return f"{s}s"
+    if s < 3600:
+        return f"{s // 60}m{s % 60:02d}s"
+    if s < 86400:
+        return f"{s // 3600}h{s % 3600 // 60:02d}m"
+    return f"{s // 86400}d{s % 86400 // 3600:02d}h"
+
+
+def to_cpu(obj: Any) -> Any:
+    """``obj`` (nested dicts, lists, tuples of tensors and plain values) with every tensor on the CPU."""
+    if isinstance(obj, torch.Tensor):
+        return obj.cpu()
+    if isinstance(obj, dict):
+        return {k: to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(to_cpu(v) for v in obj)
+    return obj
+
+
+def learner_device(cfg: Config) -> torch.device:
+    """The device of the PPO update; :class:`ConfigError` (one line) where it is not available."""
+    if cfg.learner_device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("learner_device 'cuda' needs a CUDA GPU, and torch finds none on this machine "
+                          f"(torch {torch.__version__}, CUDA build {torch.version.cuda or 'none'}); "
+                          "use --set learner_device=cpu")
+    return torch.device(cfg.learner_device)
+
+
+class Learner:
+    """Where the PPO update runs: the policy it updates and the optimiser (Adam) with its state.
+
+    Not ``separate`` (the default on the CPU), the learner's policy *is* the sampling policy.
+    ``separate``, it is a copy on ``device``: before each update the sampling policy's buffers
+    (the normalisation statistics, which change only there) are copied in, after it the
+    parameters are copied back, so that the CPU policy samples with the updated weights. The
+    copy does the same arithmetic on the CPU, so a separate learner on ``cpu`` gives the same run
+    as the default (tests use it to check the device path without a GPU).
+    """
+
+    def __init__(self, cfg: Config, policy: torch.nn.Module, device: torch.device | str = "cpu",
+                 separate: bool | None = None):
+        self.device = torch.device(device)
+        self.separate = self.device.type != "cpu" if separate is None else bool(separate)
+        self.sampling_policy = policy
+        self.policy = copy.deepcopy(policy).to(self.device) if self.separate else policy
+        self.optimizer = build_optimizer(cfg, self.policy)
+
+    def before_update(self) -> None:
+        if self.separate:
+            with torch.no_grad():
+                for mine, theirs in zip(self.policy.buffers(), self.sampling_policy.buffers()):
+                    mine.copy_(theirs)
+
+    def after_update(self) -> None:
+        if self.separate:
+            with torch.no_grad():
+                for theirs, mine in zip(self.sampling_policy.parameters(), self.policy.parameters()):
+                    theirs.copy_(mine)
+
+    def tensor(self, x: Any) -> torch.Tensor:
+        return torch.as_tensor(x).to(self.device)
+
+    def optimizer_state(self) -> dict[str, Any]:
+        """The optimiser's state with CPU tensors (checkpoints load on any device)."""
+        return to_cpu(self.optimizer.state_dict())
+
+    def load(self, policy_state: dict[str, Any], optimizer_state: dict[str, Any]) -> None:
+        """Load a checkpoint's policy (into the sampling policy, and the copy) and optimiser state."""
+        self.sampling_policy.load_state_dict(policy_state)
+        if self.separate:
+            self.policy.load_state_dict(self.sampling_policy.state_dict())
+        self.optimizer.load_state_dict(optimizer_state)  # moved to the parameters' device by torch
+
+
 def ppo_settings(cfg: Config) -> PPOSettings:
     return PPOSettings(cfg.epochs, cfg.minibatch, cfg.clip, cfg.vf_coef, cfg.ent_coef, cfg.max_grad_norm,
                        cfg.target_kl, clip_critic_grad=cfg.clip_critic_grad, by_stage=cfg.minibatch_by_stage,
@@ -97,8 +176,9 @@ class Trainer:
     """One training run. ``Trainer(config, run_dir).run()`` trains and writes the run folder."""
 
     def __init__(self, config: Config, run_dir: str | Path, task: DesignTask | None = None, progress: bool = False,
-                 backend: str = "local", ray_address: str | None = None):
-        self.cfg = config.validate()
+                 backend: str = "local", ray_address: str | None = None, separate_learner: bool | None = None):
+        self.cfg = resolve_auto(config.validate())  # "auto" sizes become this machine's numbers
+        device = learner_device(self.cfg)
         if backend not in BACKENDS:
             raise ConfigError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
         self.backend, self.ray_address = backend, ray_address
@@ -119,8 +199,9 @@ class Trainer:
             except ValueError as e:
                 raise ConfigError(str(e)) from None
         torch.set_num_threads(cfg.torch_threads)
-        self.policy = task.make_policy(cfg.hidden, cfg.seed)
-        self.optimizer = build_optimizer(cfg, self.policy)
+        self.policy = task.make_policy(cfg.hidden, cfg.seed)  # samples and evaluates, on the CPU
+        self.learner = Learner(cfg, self.policy, device, separate_learner)
+        self.optimizer = self.learner.optimizer
         self.scheduler = make_scheduler(cfg, task)
         self.buffer, self.bandits = self.scheduler.buffer, self.scheduler.bandits
         # Trajectories draw their random streams per (seed, iteration, worker): see core/workers.py.
@@ -185,6 +266,7 @@ class Trainer:
         self._open_outputs()
         cfg = self.cfg
         bar = self._progress_bar()
+        started, session_steps = time.perf_counter(), 0  # the env-steps rate of this session (for the ETA)
         try:
             while self.env_steps < cfg.steps:
                 self.iteration += 1
@@ -212,10 +294,12 @@ class Trainer:
                 self.times["wall_s"] += t3 - t0
                 row.update({"wall_s": self.times["wall_s"], "sample_s": t1 - t0, "update_s": t2 - t1,
                             "eval_s": t3 - t2, "env_steps_per_s": batch.env_steps / max(t2 - t0, 1e-9)})
-                self._log_row(row)
+                session_steps += batch.env_steps
+                eta = self._eta(session_steps, time.perf_counter() - started)
+                self._log_row(row, eta)
                 if bar is not None:
                     bar.update(batch.env_steps)
-                    bar.set_postfix_str(self._postfix(row), refresh=False)
+                    bar.set_postfix_str(self._postfix(row, eta), refresh=False)
                 if self.iteration % cfg.checkpoint_every == 0 or final:
                     self.checkpoint()
                 if stop_after is not None and self.iteration >= stop_after and not final:
@@ -258,13 +342,15 @@ class Trainer:
         cfg = self.cfg
         adv, returns = gae(batch.rewards, batch.values, batch.next_values, batch.terminated, batch.ends,
                            cfg.gamma, cfg.lam)
+        lr = self.learner
         stages = {
-            s: StageBatch({k: torch.as_tensor(v) for k, v in batch.stage_obs[s].items()},
-                          torch.as_tensor(batch.stage_actions[s]))
+            s: StageBatch({k: lr.tensor(v) for k, v in batch.stage_obs[s].items()}, lr.tensor(batch.stage_actions[s]))
             for s in batch.stages  # in the order batch.stage_of indexes
         }
-        ppo = ppo_update(self.policy, self.optimizer, stages, batch.stage_of, batch.index_in_stage,
+        lr.before_update()
+        ppo = ppo_update(lr.policy, lr.optimizer, stages, batch.stage_of, batch.index_in_stage,
                          batch.logp, adv, returns, batch.values, self.settings, self.ppo_rng)
+        lr.after_update()
         if hasattr(self.policy, "update_normalizers"):  # running observation statistics
             for s in batch.stages:
                 self.policy.update_normalizers(s, batch.stage_obs[s])
@@ -306,15 +392,16 @@ class Trainer:
             h.close()
         self.log.handlers = []
 
-    def _log_row(self, row: dict[str, Any]) -> None:
+    def _log_row(self, row: dict[str, Any], eta: float = float("nan")) -> None:
         self.metrics.append(row)
         self._write_csv()
         if self._writer is not None:
             for k, v in row.items():
                 if k != "iteration" and isinstance(v, (int, float)) and not (isinstance(v, float) and math.isnan(v)):
                     self._writer.add_scalar(f"edison/{k}", v, global_step=self.env_steps)
-        self.log.info("iter %d steps %d train %.3f eval %s top1 %s p %.3f", row["iteration"], row["env_steps"],
-                      row["train_return"], _fmt(row.get("eval_return")), _fmt(row.get("top1_return")), row["p"])
+        self.log.info("iter %d steps %d train %.3f eval %s top1 %s p %.3f eta %s", row["iteration"], row["env_steps"],
+                      row["train_return"], _fmt(row.get("eval_return")), _fmt(row.get("top1_return")), row["p"],
+                      format_duration(eta) if math.isfinite(eta) else "?")
 
     def _write_csv(self) -> None:
         out = io.StringIO()
@@ -332,14 +419,21 @@ class Trainer:
         return tqdm(total=self.cfg.steps, initial=min(self.env_steps, self.cfg.steps), unit="step",
                     desc=f"{self.cfg.task}/{self.cfg.label}/s{self.cfg.seed}", dynamic_ncols=True)
 
+    def _eta(self, session_steps: int, seconds: float) -> float:
+        """Seconds left at this session's env-steps rate so far (evaluation and checkpoints included)."""
+        left = max(self.cfg.steps - self.env_steps, 0)
+        return left * seconds / session_steps if session_steps > 0 else float("nan")
+
     @staticmethod
-    def _postfix(row: dict[str, Any]) -> str:
+    def _postfix(row: dict[str, Any], eta: float = float("nan")) -> str:
         parts = [f"train {row['train_return']:.3g}"]
         if "eval_return" in row:
             parts.append(f"eval {row['eval_return']:.3g}")
         if "top1_return" in row:
             parts.append(f"top1 {row['top1_return']:.3g}")
         parts.append(f"p {row['p']:.2f}")
+        if math.isfinite(eta):
+            parts.append(f"eta {format_duration(eta)}")
         return " ".join(parts)
 
     def write_designs(self) -> None:
@@ -379,7 +473,7 @@ class Trainer:
             "env_steps": self.env_steps,
             "times": dict(self.times),
             "policy": self.policy.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
+            "optimizer": self.learner.optimizer_state(),
             "buffer": self.buffer.state_dict(self.task.design_to_json),
             "bandits": self.bandits.state_dict(),
             "ppo_rng": _rng_state(self.ppo_rng),
@@ -394,8 +488,7 @@ class Trainer:
         self.iteration = int(state["iteration"])
         self.env_steps = int(state["env_steps"])
         self.times = dict(state["times"])
-        self.policy.load_state_dict(state["policy"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        self.learner.load(state["policy"], state["optimizer"])
         self.buffer.load_state_dict(state["buffer"], t.design_from_json)
         self.bandits.load_state_dict(state["bandits"])
         _set_rng_state(self.ppo_rng, state["ppo_rng"])
@@ -425,8 +518,13 @@ class Trainer:
 
     @classmethod
     def resume(cls, run_dir: str | Path, checkpoint: str | Path | None = None, progress: bool = False,
-               task: DesignTask | None = None, backend: str = "local", ray_address: str | None = None) -> "Trainer":
-        """Rebuild a run from its folder and its newest (or the given) checkpoint."""
+               task: DesignTask | None = None, backend: str = "local", ray_address: str | None = None,
+               learner_device: str | None = None, separate_learner: bool | None = None) -> "Trainer":
+        """Rebuild a run from its folder and its newest (or the given) checkpoint.
+
+        ``learner_device`` moves the PPO update (checkpoints hold CPU tensors, so a run started
+        with its learner on a GPU continues on the CPU, and the other way round); the run's
+        ``config.json`` then says the new device."""
         run_dir = Path(run_dir)
         cfg_path = run_dir / "config.json"
         cfg = cls.read_config(run_dir)
@@ -440,9 +538,14 @@ class Trainer:
             written = Config.from_json(state.get("config")).to_json()
         except (ConfigError, TypeError):
             written = None
-        if written != cfg.to_json():
+        if written is not None:  # where it computed is no part of a run's identity
+            written = {k: v for k, v in written.items() if k not in WHERE_IT_RUNS}
+        if written != {k: v for k, v in cfg.to_json().items() if k not in WHERE_IT_RUNS}:
             raise CheckpointError(f"{checkpoint} was written by a different config than {cfg_path}")
-        trainer = cls(cfg, run_dir, task=task, progress=progress, backend=backend, ray_address=ray_address)
+        if learner_device is not None:
+            cfg = Config.build({**cfg.to_json(), "learner_device": learner_device}, "--set")
+        trainer = cls(cfg, run_dir, task=task, progress=progress, backend=backend, ray_address=ray_address,
+                      separate_learner=separate_learner)
         try:
             trainer.load_state_dict(state)
         except (KeyError, ValueError, RuntimeError, TypeError) as e:

@@ -143,6 +143,9 @@ class RobotTask(DesignTask):
             "num_envs": 32,
             "restart_min": 8,  # start trajectories 8 at a time: batched design-stage calls
             "eval_episodes": 4,
+            # this machine's cores (config.resolve_auto): sampling and the update take turns
+            "workers": "auto",
+            "torch_threads": "auto",
         }
 
     # -- designs -------------------------------------------------------------------------------
