@@ -12,23 +12,33 @@ iterations).
     python benchmarks/throughput.py --task locomotion2d --iterations 3 --set batch_size=10000
 
 It also counts the PPO update's floating-point operations per env step (matmuls, with torch's
-FlopCounterMode) and the GFLOP/s the update reached: the update's speed limit on this machine is
-the second over the first.
+FlopCounterMode) and the GFLOP/s the update reached on the learner device (``learner_device``), and
+measures that device's matmul peak on the update's shapes in the same run
+(``benchmarks/matmul_peak.py``): ``update_over_peak`` is the update's rate over the peak,
+``limit_env_steps_per_s`` = 1 / (1/raw + FLOPs per env step / peak) is what training could reach
+if sampling ran at the raw env rate and the update at the matmul peak, one after the other, and
+``train_over_limit`` is how close the measured end-to-end rate comes.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 import time
 
 import numpy as np
+import torch
 
 import edison.tasks  # noqa: F401
 from edison.config import resolve
 from edison.core.task import make_task
 from edison.core.checkpoint import list_checkpoints, load_checkpoint
 from edison.core.trainer import Trainer
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from matmul_peak import update_peak  # noqa: E402
 
 
 def random_actions(obs: dict, rng: np.random.Generator) -> np.ndarray:
@@ -108,6 +118,7 @@ def main() -> None:
     ap.add_argument("--raw-steps", type=int, default=50_000, help="env steps for the raw measurement")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--update-repeats", type=int, default=1, help="timed updates of the last batch (median)")
     ap.add_argument("--from-run", default=None, metavar="DIR",
                     help="start from a run's newest checkpoint (its policy, buffer and bandits; the task "
                          "and settings are the run's, then --set): trained robots live longer and grow")
@@ -123,10 +134,12 @@ def main() -> None:
     else:
         task = make_task(args.task)
         cfg = resolve(task.train_defaults, {"task": args.task, "steps": 10**9}, args.set)
+        if cfg.task_args:  # --set task.KEY=VALUE: measure the task the config names
+            task = make_task(args.task, **cfg.task_args)
     tr = Trainer(cfg, "/tmp/edison-throughput", task=task)
+    cfg = tr.cfg  # "auto" sizes resolved for this machine
     if start is not None:
-        tr.policy.load_state_dict(start["policy"])
-        tr.optimizer.load_state_dict(start["optimizer"])
+        tr.learner.load(start["policy"], start["optimizer"])
         tr.buffer.load_state_dict(start["buffer"], task.design_from_json)
         tr.bandits.load_state_dict(start["bandits"])
         tr.iteration = int(start["iteration"])
@@ -146,6 +159,8 @@ def main() -> None:
         "num_envs": cfg.num_envs,
         "batch_size": cfg.batch_size,
         "torch_threads": cfg.torch_threads,
+        "learner_device": str(tr.learner.device) + (f" ({torch.cuda.get_device_name(tr.learner.device)})"
+                                                    if tr.learner.device.type == "cuda" else ""),
         "raw_env_steps_per_s": raw_w,
         "raw_env_steps_per_s_one_process": raw,
         "sampling_env_steps_per_s": float(np.median(sample_rates)),
@@ -160,13 +175,24 @@ def main() -> None:
 
     with FlopCounterMode(display=False) as counter:
         tr.update(b)
-    t0 = time.perf_counter()
-    tr.update(b)
-    dt = time.perf_counter() - t0
+    times = []
+    for _ in range(args.update_repeats):  # the update alone, on the learner device
+        if tr.learner.device.type == "cuda":
+            torch.cuda.synchronize(tr.learner.device)
+        t0 = time.perf_counter()
+        tr.update(b)  # ends with the weights shipped back to the CPU policy
+        times.append(time.perf_counter() - t0)
+    dt = float(np.median(times))
     flops = counter.get_total_flops()
     out["update_gflop_per_env_step"] = flops / b.env_steps / 1e9
     out["update_gflop_per_s"] = flops / dt / 1e9
     out["update_env_steps_per_s"] = b.env_steps / dt
+    # The learner device's matmul peak on the update's shapes, measured now (same load, same threads).
+    peak = update_peak(tr.learner.device)
+    out["matmul_peak_gflop_per_s"] = peak["peak"]
+    out["update_over_peak"] = out["update_gflop_per_s"] / peak["peak"]
+    out["limit_env_steps_per_s"] = 1.0 / (1.0 / raw_w + flops / b.env_steps / (peak["peak"] * 1e9))
+    out["train_over_limit"] = out["train_env_steps_per_s"] / out["limit_env_steps_per_s"]
     w = max(len(k) for k in out)
     for k, v in out.items():
         print(f"{k:<{w}}  {v:.4g}" if isinstance(v, float) else f"{k:<{w}}  {v}")
