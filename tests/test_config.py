@@ -110,3 +110,18 @@ def test_auto_fields_and_the_device_say_what_they_take(pair, needle):
     with pytest.raises(ConfigError) as e:
         resolve({}, {"task": "tetris"}, [pair])
     assert needle in str(e.value) and str(e.value).count(";") == 0, str(e.value)
+
+
+def test_cli_workers_auto_is_written_as_a_number_and_resume_takes_only_the_device(tmp_path, capsys):
+    out = tmp_path / "run"
+    tiny = ["--set", "batch_size=32", "--set", "num_envs=32", "--set", "minibatch=32", "--set", "epochs=1",
+            "--set", "eval_episodes=1", "--set", "hidden=[8,8]"]
+    assert main(["train", "--task", "tetris", "--steps", "64", "--workers", "auto", "--out", str(out), "--quiet",
+                 *tiny]) == 0
+    assert json.loads((out / "config.json").read_text())["workers"] == 1  # 32 steps fill one worker's 32 slots
+    capsys.readouterr()
+    assert main(["train", "--resume", str(out), "--set", "lr=0.1", "--quiet"]) == 2
+    assert "only --set learner_device" in err(capsys)
+    assert main(["train", "--resume", str(out), "--set", "learner_device=cpu", "--quiet"]) == 0
+    with pytest.raises(SystemExit):
+        main(["train", "--task", "tetris", "--workers", "many", "--out", str(tmp_path / "x")])
