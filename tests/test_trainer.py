@@ -304,3 +304,17 @@ def test_auto_sizes_are_written_as_numbers_and_resume_with_them(tmp_path, monkey
     monkeypatch.setattr(config_module, "available_cores", lambda: 64)  # another machine: the run keeps its numbers
     tr = Trainer.resume(run, task=JumperTask())
     assert (tr.cfg.workers, tr.cfg.torch_threads) == (1, 1)
+
+
+def test_the_log_and_progress_line_give_the_time_left(tmp_path):
+    from edison.core.trainer import format_duration
+
+    assert [format_duration(s) for s in (0.4, 42, 425, 11520, 187200)] == ["0s", "42s", "7m05s", "3h12m", "2d04h"]
+    tr = Trainer(cfg(seed=8, steps=2000), tmp_path / "r", task=JumperTask())
+    tr.env_steps = 500
+    assert tr._eta(500, 10.0) == 30.0  # 1500 steps left at 50 steps/s
+    assert "eta 30s" in tr._postfix({"train_return": 1.0, "p": 0.5}, 30.0)
+    tr.env_steps = 0
+    tr.run()
+    lines = [ln for ln in (tmp_path / "r" / "train.log").read_text().splitlines() if " iter " in ln]
+    assert lines and all(" eta " in ln for ln in lines) and lines[-1].endswith("eta 0s")
