@@ -22,6 +22,7 @@ control episode of that one design; no design steps, no design-policy update, no
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import io
@@ -35,7 +36,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from edison.config import Config, ConfigError
+from edison.config import WHERE_IT_RUNS, Config, ConfigError, resolve_auto
 from edison.core.checkpoint import (
     CheckpointError,
     OutputError,
@@ -93,6 +94,84 @@ def build_optimizer(cfg: Config, policy: Any) -> torch.optim.Adam:
     )
 
 
+def format_duration(seconds: float) -> str:
+    """``42s``, ``7m05s``, ``3h12m``, ``2d04h``."""
+    s = int(round(max(seconds, 0.0)))
+    if s < 60:
+        return f"{s}s"
+    if s < 3600:
+        return f"{s // 60}m{s % 60:02d}s"
+    if s < 86400:
+        return f"{s // 3600}h{s % 3600 // 60:02d}m"
+    return f"{s // 86400}d{s % 86400 // 3600:02d}h"
+
+
+def to_cpu(obj: Any) -> Any:
+    """``obj`` (nested dicts, lists, tuples of tensors and plain values) with every tensor on the CPU."""
+    if isinstance(obj, torch.Tensor):
+        return obj.cpu()
+    if isinstance(obj, dict):
+        return {k: to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(to_cpu(v) for v in obj)
+    return obj
+
+
+def learner_device(cfg: Config) -> torch.device:
+    """The device of the PPO update; :class:`ConfigError` (one line) where it is not available."""
+    if cfg.learner_device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("learner_device 'cuda' needs a CUDA GPU, and torch finds none on this machine "
+                          f"(torch {torch.__version__}, CUDA build {torch.version.cuda or 'none'}); "
+                          "use --set learner_device=cpu")
+    return torch.device(cfg.learner_device)
+
+
+class Learner:
+    """Where the PPO update runs: the policy it updates and the optimiser (Adam) with its state.
+
+    Not ``separate`` (the default on the CPU), the learner's policy *is* the sampling policy.
+    ``separate``, it is a copy on ``device``: before each update the sampling policy's buffers
+    (the normalisation statistics, which change only there) are copied in, after it the
+    parameters are copied back, so that the CPU policy samples with the updated weights. The
+    copy does the same arithmetic on the CPU, so a separate learner on ``cpu`` gives the same run
+    as the default (tests use it to check the device path without a GPU).
+    """
+
+    def __init__(self, cfg: Config, policy: torch.nn.Module, device: torch.device | str = "cpu",
+                 separate: bool | None = None):
+        self.device = torch.device(device)
+        self.separate = self.device.type != "cpu" if separate is None else bool(separate)
+        self.sampling_policy = policy
+        self.policy = copy.deepcopy(policy).to(self.device) if self.separate else policy
+        self.optimizer = build_optimizer(cfg, self.policy)
+
+    def before_update(self) -> None:
+        if self.separate:
+            with torch.no_grad():
+                for mine, theirs in zip(self.policy.buffers(), self.sampling_policy.buffers()):
+                    mine.copy_(theirs)
+
+    def after_update(self) -> None:
+        if self.separate:
+            with torch.no_grad():
+                for theirs, mine in zip(self.sampling_policy.parameters(), self.policy.parameters()):
+                    theirs.copy_(mine)
+
+    def tensor(self, x: Any) -> torch.Tensor:
+        return torch.as_tensor(x).to(self.device)
+
+    def optimizer_state(self) -> dict[str, Any]:
+        """The optimiser's state with CPU tensors (checkpoints load on any device)."""
+        return to_cpu(self.optimizer.state_dict())
+
+    def load(self, policy_state: dict[str, Any], optimizer_state: dict[str, Any]) -> None:
+        """Load a checkpoint's policy (into the sampling policy, and the copy) and optimiser state."""
+        self.sampling_policy.load_state_dict(policy_state)
+        if self.separate:
+            self.policy.load_state_dict(self.sampling_policy.state_dict())
+        self.optimizer.load_state_dict(optimizer_state)  # moved to the parameters' device by torch
+
+
 def ppo_settings(cfg: Config) -> PPOSettings:
     return PPOSettings(cfg.epochs, cfg.minibatch, cfg.clip, cfg.vf_coef, cfg.ent_coef, cfg.max_grad_norm,
                        cfg.target_kl, clip_critic_grad=cfg.clip_critic_grad, by_stage=cfg.minibatch_by_stage,
@@ -103,9 +182,11 @@ class Trainer:
     """One training run. ``Trainer(config, run_dir).run()`` trains and writes the run folder."""
 
     def __init__(self, config: Config, run_dir: str | Path, task: DesignTask | None = None, progress: bool = False,
-                 backend: str = "local", ray_address: str | None = None, design: Any = None):
+                 backend: str = "local", ray_address: str | None = None, design: Any = None,
+                 separate_learner: bool | None = None):
         """``design``: train only the controller, on this design (the task's design object, or a
-        design file as written in a run's ``designs/``); it is stored in the config."""
+        design file as written in a run's ``designs/``); it is stored in the config.
+        ``separate_learner``: a learner copy of the policy even on the CPU (see :class:`Learner`)."""
         config.validate()
         if backend not in BACKENDS:
             raise ConfigError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
@@ -124,7 +205,8 @@ class Trainer:
                 design = read_design_file(task, design)
             # through JSON text, so the config in the checkpoint equals the one read from config.json
             config = config.model_copy(update={"design": json.loads(json.dumps(task.design_to_json(design)))})
-        self.cfg = cfg = Config.build(config.to_json())
+        self.cfg = cfg = resolve_auto(Config.build(config.to_json()))  # "auto" sizes become this machine's numbers
+        device = learner_device(cfg)
         self.fixed_design = None
         if cfg.design is not None:
             try:
@@ -138,8 +220,9 @@ class Trainer:
             except ValueError as e:
                 raise ConfigError(str(e)) from None
         torch.set_num_threads(cfg.torch_threads)
-        self.policy = task.make_policy(cfg.hidden, cfg.seed)
-        self.optimizer = build_optimizer(cfg, self.policy)
+        self.policy = task.make_policy(cfg.hidden, cfg.seed)  # samples and evaluates, on the CPU
+        self.learner = Learner(cfg, self.policy, device, separate_learner)
+        self.optimizer = self.learner.optimizer
         self.scheduler = make_scheduler(cfg, task)
         self.buffer, self.bandits = self.scheduler.buffer, self.scheduler.bandits
         # Trajectories draw their random streams per (seed, iteration, worker): see core/workers.py.
@@ -232,6 +315,7 @@ class Trainer:
         self._open_outputs()
         cfg = self.cfg
         bar = self._progress_bar()
+        started, session_steps = time.perf_counter(), 0  # the env-steps rate of this session (for the ETA)
         try:
             while self.env_steps < cfg.steps:
                 self.iteration += 1
@@ -263,10 +347,12 @@ class Trainer:
                 self.times["wall_s"] += t3 - t0
                 row.update({"wall_s": self.times["wall_s"], "sample_s": t1 - t0, "update_s": t2 - t1,
                             "eval_s": t3 - t2, "env_steps_per_s": batch.env_steps / max(t2 - t0, 1e-9)})
-                self._log_row(row)
+                session_steps += batch.env_steps
+                eta = self._eta(session_steps, time.perf_counter() - started)
+                self._log_row(row, eta)
                 if bar is not None:
                     bar.update(batch.env_steps)
-                    bar.set_postfix_str(self._postfix(row), refresh=False)
+                    bar.set_postfix_str(self._postfix(row, eta), refresh=False)
                 if self.iteration % cfg.checkpoint_every == 0 or final:
                     self.checkpoint()
                 if stop_after is not None and self.iteration >= stop_after and not final:
@@ -309,13 +395,15 @@ class Trainer:
         cfg = self.cfg
         adv, returns = gae(batch.rewards, batch.values, batch.next_values, batch.terminated, batch.ends,
                            cfg.gamma, cfg.lam)
+        lr = self.learner
         stages = {
-            s: StageBatch({k: torch.as_tensor(v) for k, v in batch.stage_obs[s].items()},
-                          torch.as_tensor(batch.stage_actions[s]))
+            s: StageBatch({k: lr.tensor(v) for k, v in batch.stage_obs[s].items()}, lr.tensor(batch.stage_actions[s]))
             for s in batch.stages  # in the order batch.stage_of indexes
         }
-        ppo = ppo_update(self.policy, self.optimizer, stages, batch.stage_of, batch.index_in_stage,
+        lr.before_update()
+        ppo = ppo_update(lr.policy, lr.optimizer, stages, batch.stage_of, batch.index_in_stage,
                          batch.logp, adv, returns, batch.values, self.settings, self.ppo_rng)
+        lr.after_update()
         if hasattr(self.policy, "update_normalizers"):  # running observation statistics
             for s in batch.stages:
                 self.policy.update_normalizers(s, batch.stage_obs[s])
@@ -368,15 +456,16 @@ class Trainer:
             h.close()
         self.log.handlers = []
 
-    def _log_row(self, row: dict[str, Any]) -> None:
+    def _log_row(self, row: dict[str, Any], eta: float = float("nan")) -> None:
         self.metrics.append(row)
         self._write_csv()
         if self._writer is not None:
             for k, v in row.items():
                 if k != "iteration" and isinstance(v, (int, float)) and not (isinstance(v, float) and math.isnan(v)):
                     self._writer.add_scalar(f"edison/{k}", v, global_step=self.env_steps)
-        self.log.info("iter %d steps %d train %.3f eval %s top1 %s p %.3f", row["iteration"], row["env_steps"],
-                      row["train_return"], _fmt(row.get("eval_return")), _fmt(row.get("top1_return")), row["p"])
+        self.log.info("iter %d steps %d train %.3f eval %s top1 %s p %.3f eta %s", row["iteration"], row["env_steps"],
+                      row["train_return"], _fmt(row.get("eval_return")), _fmt(row.get("top1_return")), row["p"],
+                      format_duration(eta) if math.isfinite(eta) else "?")
 
     def _write_csv(self) -> None:
         out = io.StringIO()
@@ -394,14 +483,21 @@ class Trainer:
         return tqdm(total=self.cfg.steps, initial=min(self.env_steps, self.cfg.steps), unit="step",
                     desc=f"{self.cfg.task}/{self.cfg.label}/s{self.cfg.seed}", dynamic_ncols=True)
 
+    def _eta(self, session_steps: int, seconds: float) -> float:
+        """Seconds left at this session's env-steps rate so far (evaluation and checkpoints included)."""
+        left = max(self.cfg.steps - self.env_steps, 0)
+        return left * seconds / session_steps if session_steps > 0 else float("nan")
+
     @staticmethod
-    def _postfix(row: dict[str, Any]) -> str:
+    def _postfix(row: dict[str, Any], eta: float = float("nan")) -> str:
         parts = [f"train {row['train_return']:.3g}"]
         if "eval_return" in row:
             parts.append(f"eval {row['eval_return']:.3g}")
         if "top1_return" in row:
             parts.append(f"top1 {row['top1_return']:.3g}")
         parts.append(f"p {row['p']:.2f}")
+        if math.isfinite(eta):
+            parts.append(f"eta {format_duration(eta)}")
         return " ".join(parts)
 
     def write_designs(self) -> None:
@@ -442,7 +538,7 @@ class Trainer:
             "reeval_steps": self.reeval_steps,
             "times": dict(self.times),
             "policy": self.policy.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
+            "optimizer": self.learner.optimizer_state(),
             "buffer": self.buffer.state_dict(self.task.design_to_json),
             "bandits": self.bandits.state_dict(),
             "ppo_rng": _rng_state(self.ppo_rng),
@@ -458,8 +554,7 @@ class Trainer:
         self.env_steps = int(state["env_steps"])
         self.reeval_steps = int(state.get("reeval_steps", 0))
         self.times = dict(state["times"])
-        self.policy.load_state_dict(state["policy"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        self.learner.load(state["policy"], state["optimizer"])
         self.buffer.load_state_dict(state["buffer"], t.design_from_json)
         self.bandits.load_state_dict(state["bandits"])
         _set_rng_state(self.ppo_rng, state["ppo_rng"])
@@ -491,13 +586,17 @@ class Trainer:
     @classmethod
     def resume(cls, run_dir: str | Path, checkpoint: str | Path | None = None, progress: bool = False,
                task: DesignTask | None = None, backend: str = "local", ray_address: str | None = None,
-               steps: int | None = None) -> "Trainer":
+               steps: int | None = None, learner_device: str | None = None,
+               separate_learner: bool | None = None) -> "Trainer":
         """Rebuild a run from its folder and its newest (or the given) checkpoint. ``steps`` sets a
         new total of env steps (the run then trains on to it; ``run()`` writes it into
         ``config.json``); fewer than the checkpoint has done raise :class:`ConfigError`.
 
         ``steps`` is the one setting a checkpoint may differ in from ``config.json``: a run
-        extended from an older checkpoint trains on to the total of ``config.json``."""
+        extended from an older checkpoint trains on to the total of ``config.json``.
+        ``learner_device`` moves the PPO update (checkpoints hold CPU tensors, so a run started
+        with its learner on a GPU continues on the CPU, and the other way round); the run's
+        ``config.json`` then says the new device."""
         run_dir = Path(run_dir)
         cfg_path = run_dir / "config.json"
         cfg = cls.read_config(run_dir)
@@ -514,14 +613,20 @@ class Trainer:
             written["steps"] = cfg.steps
         except (ConfigError, TypeError):
             written = None
-        if written != cfg.to_json():
+        if written is not None:  # where it computed is no part of a run's identity
+            written = {k: v for k, v in written.items() if k not in WHERE_IT_RUNS}
+        mine = {k: v for k, v in cfg.to_json().items() if k not in WHERE_IT_RUNS}
+        if written != mine:
             raise CheckpointError(f"{checkpoint} was written by a different config than {cfg_path}: "
-                                  f"{_config_difference(written, cfg.to_json())}")
+                                  f"{_config_difference(written, mine)}")
         done = state.get("env_steps")
         if steps is not None and isinstance(done, int) and steps < done:
             raise ConfigError(f"--steps {steps} is fewer than the {done} env steps the run has already done "
                               f"(iteration {state.get('iteration')}); give --steps {done} or more")
-        trainer = cls(cfg, run_dir, task=task, progress=progress, backend=backend, ray_address=ray_address)
+        if learner_device is not None:
+            cfg = Config.build({**cfg.to_json(), "learner_device": learner_device}, "--set")
+        trainer = cls(cfg, run_dir, task=task, progress=progress, backend=backend, ray_address=ray_address,
+                      separate_learner=separate_learner)
         _check_network(trainer.policy.state_dict(), state.get("policy"), checkpoint)
         try:
             trainer.load_state_dict(state)

@@ -147,6 +147,9 @@ class RobotTask(DesignTask):
             # episodes each (deterministic control from nearly the same start varies little).
             "reeval_top": 20,
             "reeval_episodes": 2,
+            # this machine's cores (config.resolve_auto): sampling and the update take turns
+            "workers": "auto",
+            "torch_threads": "auto",
         }
 
     # -- designs -------------------------------------------------------------------------------
