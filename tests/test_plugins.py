@@ -3,6 +3,7 @@ processes by entry point or import path; workers never build a silently differen
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import shutil
@@ -14,7 +15,7 @@ import pytest
 
 from edison.config import ConfigError, resolve
 from edison.core.task import make_task, register_task, task_names
-from edison.core.trainer import Trainer
+from edison.core.trainer import TIMING_COLUMNS, Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ["--set", "batch_size=400", "--set", "minibatch=200", "--set", "epochs=1", "--set", "hidden=[16,16]",
@@ -128,3 +129,24 @@ def test_builtin_tasks_are_entry_points_and_load_lazily():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip() == "TetrisTask", r.stderr
     assert make_task("tetris", width=8).width == 8
+
+
+def test_ray_workers_build_an_installed_task(site, tmp_path):
+    """A local Ray cluster started for the run: its workers are fresh processes too, and find the
+    task through the same entry point (on a real cluster, install the task's package on every node)."""
+    out = tmp_path / "r"
+    env = dict(_env(site), RAY_USAGE_STATS_ENABLED="0", RAY_worker_niceness="0")
+    r = subprocess.run([sys.executable, "-m", "edison.cli", "train", "--task", "jumper-plugin", "--task-arg", "goal=8",
+                        "--steps", "800", "--workers", "2", "--backend", "ray", "--out", str(out), "--quiet", *SMALL],
+                       env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    local = tmp_path / "local"
+    r = _edison(site, "train", "--task", "jumper-plugin", "--task-arg", "goal=8", "--steps", "800", "--workers", "2",
+                "--out", str(local), "--quiet", *SMALL)
+    assert r.returncode == 0, r.stderr
+
+    def rows(d):
+        with open(d / "metrics.csv") as fh:
+            return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in csv.DictReader(fh)]
+
+    assert rows(out) == rows(local)  # the same task on both backends: the same run
