@@ -56,20 +56,6 @@ def run(made_run, tmp_path) -> Path:
     return copy
 
 
-@pytest.fixture
-def robot_run(tmp_path) -> Path:
-    """A robot run folder as export reads it: config.json and designs/best_1.json."""
-    from edison.tasks.robots import body as rb
-
-    run = tmp_path / "robot"
-    (run / "designs").mkdir(parents=True)
-    (run / "config.json").write_text(json.dumps({"task": "swimmer", "task_args": {}, "seed": 0}))
-    robot = rb.seed_robot("swimmer")
-    robot = rb.apply_skeleton(robot, rb.skeleton_mask(robot)[:, rb.ADD].astype("int64"))
-    (run / "designs" / "best_1.json").write_text(json.dumps({"rank": 1, "design": rb.to_json(robot)}))
-    return run
-
-
 # -- 1. deeply nested JSON ------------------------------------------------------------------------------
 def test_deeply_nested_design_file_for_eval(run, tmp_path, capsys):
     deep = tmp_path / "deep.json"
@@ -85,14 +71,14 @@ def test_deeply_nested_config_json(run, capsys, command):
     assert str(run / "config.json") in msg and "nested" in msg
 
 
-def test_deeply_nested_best_design_for_export(robot_run, tmp_path, capsys):
-    best = robot_run / "designs" / "best_1.json"
+def test_deeply_nested_best_design_for_export(robot_design_run, tmp_path, capsys):
+    best = robot_design_run / "designs" / "best_1.json"
     best.write_text(DEEP)
-    msg = one_error(capsys, main(["export", str(robot_run), "--out", str(tmp_path / "x.xml")]))
+    msg = one_error(capsys, main(["export", str(robot_design_run), "--out", str(tmp_path / "x.xml")]))
     assert str(best) in msg and "nested" in msg
-    (robot_run / "config.json").write_text(DEEP)
-    msg = one_error(capsys, main(["export", str(robot_run), "--out", str(tmp_path / "x.xml")]))
-    assert str(robot_run / "config.json") in msg and "nested" in msg
+    (robot_design_run / "config.json").write_text(DEEP)
+    msg = one_error(capsys, main(["export", str(robot_design_run), "--out", str(tmp_path / "x.xml")]))
+    assert str(robot_design_run / "config.json") in msg and "nested" in msg
     assert not (tmp_path / "x.xml").exists()
 
 
@@ -104,16 +90,16 @@ def test_deeply_nested_best_design_given_to_eval(run, capsys):
 
 
 # -- 2. a number too large -----------------------------------------------------------------------------
-def test_huge_integer_robot_attribute(robot_run, tmp_path, capsys):
-    best = robot_run / "designs" / "best_1.json"
+def test_huge_integer_robot_attribute(robot_design_run, tmp_path, capsys):
+    best = robot_design_run / "designs" / "best_1.json"
     entry = json.loads(best.read_text())
     entry["design"]["bodies"][1]["u"][2] = 10**400
     best.write_text(json.dumps(entry))
-    msg = one_error(capsys, main(["export", str(robot_run), "--out", str(tmp_path / "x.xml")]))
+    msg = one_error(capsys, main(["export", str(robot_design_run), "--out", str(tmp_path / "x.xml")]))
     assert str(best) in msg and "body 1" in msg and "attribute" in msg and "too large" in msg
     entry["design"]["bodies"][1]["u"][2] = 7
     best.write_text(json.dumps(entry).replace(", 7,", ", " + "9" * 5000 + ",", 1))  # past Python's digit limit
-    msg = one_error(capsys, main(["export", str(robot_run), "--out", str(tmp_path / "x.xml")]))
+    msg = one_error(capsys, main(["export", str(robot_design_run), "--out", str(tmp_path / "x.xml")]))
     assert str(best) in msg
 
 
@@ -143,15 +129,15 @@ def test_out_folder_name_too_long(tmp_path, capsys):
     assert "--out" in msg and "too long" in msg
 
 
-def test_export_and_show_out_too_long(robot_run, run, tmp_path, capsys):
-    msg = one_error(capsys, main(["export", str(robot_run), "--out", str(tmp_path / ("x" * 300 + ".xml"))]))
+def test_export_and_show_out_too_long(robot_design_run, run, tmp_path, capsys):
+    msg = one_error(capsys, main(["export", str(robot_design_run), "--out", str(tmp_path / ("x" * 300 + ".xml"))]))
     assert "--out" in msg and "too long" in msg
     msg = one_error(capsys, main(["show", str(run), "--out", str(tmp_path / ("y" * 300)), "--frames", "0"]))
     assert "--out" in msg and "too long" in msg
 
 
-def test_export_into_a_folder_that_cannot_be_written(robot_run, capsys):
-    msg = one_error(capsys, main(["export", str(robot_run), "--out", "/proc/x.xml"]))
+def test_export_into_a_folder_that_cannot_be_written(robot_design_run, capsys):
+    msg = one_error(capsys, main(["export", str(robot_design_run), "--out", "/proc/x.xml"]))
     assert "--out /proc/x.xml" in msg and "cannot be written" in msg
 
 
@@ -231,7 +217,7 @@ def test_different_config_names_the_keys_and_values(run, capsys):
 @pytest.mark.parametrize("flags,needle", [
     (["--seed", "4"], "--seed"), (["--set", "gamma=0.5"], "--set"), (["--method", "exploit"], "--method"),
     (["--task-arg", "width=6"], "--task-arg"), (["--p", "0.5"], "--p"), (["--workers", "2"], "--workers"),
-    (["--task", "tetris"], "--task"), (["--out", "x"], "--out"),
+    (["--task", "tetris"], "--task"), (["--out", "x"], "--out"), (["--design", "d.json"], "--design"),
 ])
 def test_resume_refuses_flags_that_cannot_change(run, capsys, flags, needle):
     before = (run / "metrics.csv").read_text()
@@ -361,7 +347,7 @@ def test_a_failing_worker_is_one_line_and_its_traceback_goes_to_the_log(tmp_path
 
 # -- command-line syntax --------------------------------------------------------------------------------
 @pytest.mark.parametrize("argv,needle", [
-    (["train", "--resume", "R", "--design", "d.json"], "--design"),
+    (["train", "--task", "tetris", "--bogus", "1"], "--bogus"),
     (["train", "--task", "tetris", "--steps", "many"], "--steps"),
     (["eval"], "dir"),
     (["nonsense"], "nonsense"),

@@ -11,6 +11,8 @@ import torch
 from edison.core.ppo import PPOSettings, StageBatch, ppo_update
 from edison.models.gnn import GraphPolicy, GraphStack, RunningNorm, _gather_nodes, build_graph, tanh
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors: one thread is fastest and steadiest
+
 NODE_DIMS = {"skeleton": 9, "attribute": 9, "control": 18}
 MAX_NODES = 8
 STAGE_ONEHOT = {"skeleton": [1, 0, 0], "attribute": [0, 1, 0], "control": [0, 0, 1]}
@@ -69,15 +71,6 @@ def heads_of(policy, stage, obs):
 def take(obs, i, n):
     """Graph ``i`` alone, trimmed to its ``n`` nodes."""
     return {k: (v[i : i + 1, :n] if v.ndim >= 2 and k != "stage" else v[i : i + 1]) for k, v in obs.items()}
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Small tensors: one thread is fastest and steadiest on a shared machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")

@@ -251,25 +251,11 @@ def test_overwrite_with_bad_input_leaves_the_old_run_byte_identical(old_run, cap
 
 
 # -- export replaces regular files only ----------------------------------------------------------------
-@pytest.fixture
-def robot_run(tmp_path) -> Path:
-    """A run folder as training leaves it, for export: config.json and designs/best_1.json."""
-    from edison.tasks.robots import body as rb
-
-    run = tmp_path / "robot"
-    (run / "designs").mkdir(parents=True)
-    (run / "config.json").write_text(json.dumps({"task": "swimmer", "task_args": {}, "seed": 0}))
-    robot = rb.seed_robot("swimmer")
-    robot = rb.apply_skeleton(robot, rb.skeleton_mask(robot)[:, rb.ADD].astype("int64"))
-    (run / "designs" / "best_1.json").write_text(json.dumps({"rank": 1, "design": rb.to_json(robot)}))
-    return run
-
-
-def test_export_overwrite_replaces_a_regular_file_only(robot_run, tmp_path, capsys):
+def test_export_overwrite_replaces_a_regular_file_only(robot_design_run, tmp_path, capsys):
     fifo = tmp_path / "pipe.xml"
     os.mkfifo(fifo)
     for extra in ([], ["--overwrite"]):
-        assert main(["export", str(robot_run), "--out", str(fifo), *extra]) == 2
+        assert main(["export", str(robot_design_run), "--out", str(fifo), *extra]) == 2
         msg = one_error(capsys)
         assert "named pipe (FIFO)" in msg and "regular file" in msg and "already exists" not in msg
         assert fifo.is_fifo()
@@ -277,17 +263,17 @@ def test_export_overwrite_replaces_a_regular_file_only(robot_run, tmp_path, caps
     target.write_text("keep")
     link = tmp_path / "link.xml"
     link.symlink_to(target)
-    assert main(["export", str(robot_run), "--out", str(link), "--overwrite"]) == 2
+    assert main(["export", str(robot_design_run), "--out", str(link), "--overwrite"]) == 2
     assert "symbolic link" in one_error(capsys)
     assert link.is_symlink() and target.read_text() == "keep"
-    assert main(["export", str(robot_run), "--out", str(target), "--overwrite"]) == 0
+    assert main(["export", str(robot_design_run), "--out", str(target), "--overwrite"]) == 0
     assert "<mujoco" in target.read_text()
 
 
-def test_export_under_a_file_says_the_parent_is_a_file(robot_run, tmp_path, capsys):
+def test_export_under_a_file_says_the_parent_is_a_file(robot_design_run, tmp_path, capsys):
     blocker = tmp_path / "FILE"
     blocker.write_text("a file")
-    assert main(["export", str(robot_run), "--out", str(blocker / "x.xml")]) == 2
+    assert main(["export", str(robot_design_run), "--out", str(blocker / "x.xml")]) == 2
     msg = one_error(capsys)
     assert "is a file, not a folder" in msg and "--overwrite" not in msg
     assert blocker.read_text() == "a file"

@@ -14,15 +14,9 @@ import torch
 
 from edison.models.gnn import GraphPolicy, SlotMLP
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors: one thread is fastest and steadiest
+
 NODE_DIMS = {"skeleton": 9, "attribute": 9, "control": 18}
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 # -- 4. initialisation of the joint-specialised layers -------------------------------------------------

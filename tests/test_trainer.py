@@ -278,8 +278,8 @@ def test_reeval_every_sets_the_rounds_and_zero_turns_it_off(tmp_path):
     r = rows(tmp_path / "on")
     steps = [int(x["reeval_steps"]) for x in r]
     assert steps[0] == 0 and steps[1] > 0
-    for i in range(1, len(steps)):  # grows at iterations 2, 4, ... and the last one only
-        grows = (i + 1) % 2 == 0 or i == len(steps) - 1
+    for i in range(1, len(steps)):  # grows at iterations 2, 4, ... only
+        grows = (i + 1) % 2 == 0
         assert (steps[i] > steps[i - 1]) == grows, steps
     s = __import__("json").loads((tmp_path / "on" / "summary.json").read_text())
     assert s["reeval_steps"] == steps[-1]

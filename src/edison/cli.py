@@ -75,8 +75,8 @@ def _resume_device(pairs: list[str]) -> str | None:
     for pair in pairs:
         key, _, value = pair.partition("=")
         if key.strip() != "learner_device":
-            raise UsageError(f"--resume keeps the run's config; only --set learner_device=... may change "
-                             f"(got --set {pair!r})")
+            raise UsageError(f"--resume DIR continues the run with the settings in DIR/config.json (they decide "
+                             f"its results): drop --set {pair}; only --steps N and --set learner_device=... may change")
         device = value.strip()
     return device
 

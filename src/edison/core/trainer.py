@@ -331,7 +331,9 @@ class Trainer:
                 row.update({k: ppo.get(k, float("nan")) for k in PPO_STATS})
                 row.update(self.bandits.stats() if self._bandit_columns() else {})
                 row["p"] = self.scheduler.p
-                if self.reevaluates and (self.iteration % cfg.reeval_every == 0 or final):
+                # Rounds at multiples of reeval_every only (not at the last iteration): a round changes
+                # the buffer, so a run extended with --resume --steps stays the run trained in one go.
+                if self.reevaluates and self.iteration % cfg.reeval_every == 0:
                     self.reevaluate()
                 row["reeval_steps"] = self.reeval_steps
                 row["buffer_size"] = len(self.buffer)
