@@ -125,7 +125,8 @@ def test_bad_design_files_are_one_line_errors(tmp_path, capsys, text, needle):
 
 def test_resume_refuses_a_new_design(tmp_path, capsys):
     assert main(["train", "--resume", str(tmp_path), "--design", "x.json"]) == 2
-    assert "keeps its own design" in capsys.readouterr().err
+    msg = capsys.readouterr().err
+    assert "drop --design" in msg and "config.json" in msg
 
 
 def test_locomotion2d_control_only(tmp_path):
