@@ -103,3 +103,23 @@ def test_the_empty_null_design_round_trips_but_is_never_played_or_ranked():
     assert [r.design for r in ranked] == [o]
     metrics, design, ranked = ev.evaluate(policy, buf)
     assert task.is_finished(design) and np.isfinite(metrics["top1_return"])
+
+
+def test_an_unplayable_null_design_never_enters_the_buffer(tmp_path):
+    from edison.config import resolve
+    from edison.core.trainer import Trainer
+    from edison.core.workers import make_scheduler
+
+    build = TetrisTask(width=5, height=8, max_placements=16)
+    cfg = resolve({}, {"task": "tetris", "method": "exploit", "steps": 600, "batch_size": 200, "minibatch": 100,
+                       "epochs": 1, "hidden": [16, 16], "num_envs": 4, "eval_episodes": 2, "top_k": 2,
+                       "reeval_every": 1, "task_args": {"width": 5, "height": 8, "max_placements": 16}})
+    sched = make_scheduler(cfg, build)
+    assert len(sched.buffer) == 0  # (d_null, 0) would outrank every design with a negative return
+    arm, start = sched.choose(np.random.default_rng(0))
+    assert start == build.null_design()  # nothing to reuse yet: the null design, whichever arm
+    moves = TetrisTask(null_blocks=("T",) * 4, design_steps=1)
+    assert [e.design for e in make_scheduler(cfg, moves).buffer.entries] == [moves.null_design()]
+    t = Trainer(cfg, tmp_path / "r", task=build)
+    t.run()
+    assert len(t.buffer) > 0 and all(build.is_finished(e.design) for e in t.buffer.entries)

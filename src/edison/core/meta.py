@@ -87,7 +87,9 @@ class DesignScheduler:
             arm = SCRATCH
         else:
             arm = REUSE
-        start = self.null_design if arm == SCRATCH else self.buffer.sample(rng)
+        # An empty buffer (before the first trajectory ends, when the null design is unplayable)
+        # has nothing to reuse: the trajectory starts from the null design under either arm.
+        start = self.null_design if arm == SCRATCH or not len(self.buffer) else self.buffer.sample(rng)
         return arm, start
 
     def record(self, arm: int, design: Any, ret: float) -> str:

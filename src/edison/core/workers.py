@@ -52,11 +52,16 @@ class WorkerError(RuntimeError):
 
 def make_scheduler(cfg: Any, task: DesignTask) -> DesignScheduler:
     """The run's design scheduler in its initial state: the buffer holds only the null design
-    (or, for control-only training, only the run's fixed design ``cfg.design``)."""
+    (or, for control-only training, only the run's fixed design ``cfg.design``). A null design that
+    cannot be played (``task.is_finished`` false: empty blocks still to be built) has no return to
+    be valued by, so the buffer starts empty instead: with value 0 it would outrank every design of
+    a task whose returns are negative, for good, and every reuse would rebuild it from scratch."""
     buffer = DesignBuffer(cfg.buffer_size, cfg.buffer_temperature, cfg.buffer_ema, task.design_key)
     fixed = getattr(cfg, "design", None)
     fixed = None if fixed is None else task.design_from_json(fixed)
-    buffer.insert(task.null_design() if fixed is None else fixed, 0.0)  # B <- {(d_null, 0)}
+    start = task.null_design() if fixed is None else fixed
+    if task.is_finished(start):
+        buffer.insert(start, 0.0)  # B <- {(d_null, 0)}
     bandits = BanditPopulation(cfg.bandits, cfg.bandit_window, np.random.default_rng([cfg.seed, 2]))
     return DesignScheduler(cfg.method, cfg.p, buffer, bandits, task.null_design(), fixed_design=fixed)
 
