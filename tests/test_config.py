@@ -121,7 +121,7 @@ def test_cli_workers_auto_is_written_as_a_number_and_resume_takes_only_the_devic
     assert json.loads((out / "config.json").read_text())["workers"] == 1  # 32 steps fill one worker's 32 slots
     capsys.readouterr()
     assert main(["train", "--resume", str(out), "--set", "lr=0.1", "--quiet"]) == 2
-    assert "only --set learner_device" in err(capsys)
+    assert "--set learner_device=... may change" in err(capsys)
     assert main(["train", "--resume", str(out), "--set", "learner_device=cpu", "--quiet"]) == 0
     with pytest.raises(SystemExit):
         main(["train", "--task", "tetris", "--workers", "many", "--out", str(tmp_path / "x")])
