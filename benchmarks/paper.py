@@ -120,7 +120,9 @@ def main(argv: list[str] | None = None) -> int:
         if set(labels) - known:
             ap.error(f"--methods {args.methods}: {args.experiment} has {', '.join(sorted(known))}")
         exp = dataclasses.replace(exp, cells=tuple(c for c in exp.cells if c.label in labels))
-    command = "python benchmarks/paper.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    given = argv if argv is not None else sys.argv[1:]
+    # The command that trains this grid (a report rebuilt with --report-only names it too).
+    command = "python benchmarks/paper.py " + " ".join(shlex.quote(a) for a in given if a != "--report-only")
     out = args.results or RESULTS / exp.name
     source = out
     if exp.name == "ptime":
