@@ -165,10 +165,6 @@ class Config(BaseModel):
         """A config from its JSON form; keys missing there take their defaults (older run folders)."""
         return cls.build(data, "config")
 
-    def validate(self) -> "Config":
-        """Already validated on construction and on every assignment; kept for callers."""
-        return self
-
 
 def available_cores() -> int:
     """The cores this process may run on (its CPU affinity, which containers and ``taskset`` narrow)."""

@@ -187,7 +187,6 @@ class Trainer:
         """``design``: train only the controller, on this design (the task's design object, or a
         design file as written in a run's ``designs/``); it is stored in the config.
         ``separate_learner``: a learner copy of the policy even on the CPU (see :class:`Learner`)."""
-        config.validate()
         if backend not in BACKENDS:
             raise ConfigError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
         self.backend, self.ray_address = backend, ray_address
@@ -207,12 +206,12 @@ class Trainer:
             config = config.model_copy(update={"design": json.loads(json.dumps(task.design_to_json(design)))})
         self.cfg = cfg = resolve_auto(Config.build(config.to_json()))  # "auto" sizes become this machine's numbers
         device = learner_device(cfg)
-        self.fixed_design = None
-        if cfg.design is not None:
-            try:
-                self.fixed_design = task.design_from_json(cfg.design)
-            except DesignError as e:
-                raise ConfigError(f"config design: {e}") from None
+        try:  # the scheduler reads the fixed design (control-only training) from the config
+            self.scheduler = make_scheduler(cfg, task)
+        except DesignError as e:
+            raise ConfigError(f"config design: {e}") from None
+        self.fixed_design = self.scheduler.fixed_design
+        self.buffer, self.bandits = self.scheduler.buffer, self.scheduler.bandits
         if not workers_in_process(backend, cfg.workers):
             # Worker processes build the task afresh from its name and arguments: the same task, or an error.
             try:
@@ -223,8 +222,6 @@ class Trainer:
         self.policy = task.make_policy(cfg.hidden, cfg.seed)  # samples and evaluates, on the CPU
         self.learner = Learner(cfg, self.policy, device, separate_learner)
         self.optimizer = self.learner.optimizer
-        self.scheduler = make_scheduler(cfg, task)
-        self.buffer, self.bandits = self.scheduler.buffer, self.scheduler.bandits
         # Trajectories draw their random streams per (seed, iteration, worker): see core/workers.py.
         self.ppo_rng = np.random.default_rng([cfg.seed, 1])  # minibatch order
         self.sampler: Sampler | None = None  # started at the first sample()
