@@ -31,3 +31,19 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture
+def worker_failing_task(tmp_path, monkeypatch) -> str:
+    """The import path of a Tetris task that runs in the driver but fails to build its control env
+    in a spawned worker process (to test a worker that fails at start)."""
+    (tmp_path / "worker_failing_task.py").write_text(
+        "import multiprocessing\n"
+        "from edison.tasks.blocks.tetris import TetrisTask\n"
+        "class WorkerFailingTetris(TetrisTask):\n"
+        "    def make_control_env(self, num_envs, suite='train'):\n"
+        "        if multiprocessing.parent_process() is not None:\n"
+        "            raise RuntimeError('no env in a worker')\n"
+        "        return super().make_control_env(num_envs, suite)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))  # spawned workers start with the same sys.path
+    return "worker_failing_task:WorkerFailingTetris"

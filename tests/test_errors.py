@@ -327,18 +327,9 @@ def test_show_deletes_nothing_it_did_not_write(run, tmp_path, capsys):
 
 
 # -- a failing worker: one line, its traceback in train.log --------------------------------------------------
-def test_a_failing_worker_is_one_line_and_its_traceback_goes_to_the_log(tmp_path, capsys, monkeypatch):
-    (tmp_path / "failing_worker_task.py").write_text(
-        "import multiprocessing\n"
-        "from edison.tasks.blocks.tetris import TetrisTask\n"
-        "class FailingTetris(TetrisTask):\n"
-        "    def make_control_env(self, num_envs, suite='train'):\n"
-        "        if multiprocessing.parent_process() is not None:\n"
-        "            raise RuntimeError('no env in a worker')\n"
-        "        return super().make_control_env(num_envs, suite)\n")
-    monkeypatch.syspath_prepend(str(tmp_path))  # spawned workers start with the same sys.path
+def test_a_failing_worker_is_one_line_and_its_traceback_goes_to_the_log(tmp_path, capsys, worker_failing_task):
     out = tmp_path / "run"
-    msg = one_error(capsys, main(["train", "--task", "failing_worker_task:FailingTetris", "--workers", "2",
+    msg = one_error(capsys, main(["train", "--task", worker_failing_task, "--workers", "2",
                                   "--steps", "1000", "--out", str(out), *TINY]), code=1)
     assert "could not start: RuntimeError: no env in a worker" in msg and str(out / "train.log") in msg
     log = (out / "train.log").read_text()

@@ -348,19 +348,9 @@ def test_a_sweep_checks_its_settings_before_it_writes(tmp_path, capsys):
         assert not (tmp_path / "s").exists()
 
 
-def test_a_worker_failure_before_the_first_checkpoint_claims_no_checkpoint(tmp_path, capsys, monkeypatch):
-    (tmp_path / "worker_failing_task.py").write_text(
-        "import multiprocessing\n"
-        "from edison.tasks.blocks.tetris import TetrisTask\n"
-        "class WorkerFailingTetris(TetrisTask):\n"
-        "    def make_control_env(self, num_envs, suite='train'):\n"
-        "        if multiprocessing.parent_process() is not None:\n"
-        "            raise RuntimeError('this task cannot run in a worker process')\n"
-        "        return super().make_control_env(num_envs, suite)\n")
-    monkeypatch.syspath_prepend(str(tmp_path))  # spawned workers start with the same sys.path
+def test_a_worker_failure_before_the_first_checkpoint_claims_no_checkpoint(tmp_path, capsys, worker_failing_task):
     out = tmp_path / "run"
-    assert main(["train", "--task", "worker_failing_task:WorkerFailingTetris", "--workers", "2", "--out", str(out),
-                 *TINY]) == 1
+    assert main(["train", "--task", worker_failing_task, "--workers", "2", "--out", str(out), *TINY]) == 1
     msg = capsys.readouterr().err
     assert msg.startswith("edison: error: rollout worker") and "could not start" in msg
     assert "intact" not in msg and "no checkpoint was written yet" in msg
