@@ -517,6 +517,20 @@ def test_task_settings():
             cfg.ent_coef) == (0.995, 50_000, 2048, 10, 5e-5, 3e-4, 40.0, 0.0)
 
 
+def test_the_robot_env_imports_no_graph_library():
+    """The stage names live with the robots: the env needs neither torch nor torch_geometric,
+    and the graph policy reads the same tuple."""
+    import subprocess
+    import sys
+
+    code = "import sys, edison.tasks.robots.env; print('torch_geometric' in sys.modules, 'torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.split() == ["False", "False"]
+    from edison.models import gnn
+
+    assert gnn.STAGES is rb.STAGES == ("skeleton", "attribute", "control")
+
+
 # -- pictures -------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("name", NAMES)
 def test_render_fallback_draws_the_robot(name, monkeypatch):

@@ -49,7 +49,7 @@ import torch
 from torch import nn
 from torch_geometric.nn import GraphConv
 
-STAGES = ("skeleton", "attribute", "control")
+from edison.tasks.robots.body import STAGES
 SKELETON_CHOICES = 3
 ATTRIBUTE_DIM = 5
 OUT_DIMS = {"skeleton": SKELETON_CHOICES, "attribute": ATTRIBUTE_DIM, "control": 1}

@@ -83,6 +83,7 @@ __all__ = [
     "RADIUS",
     "REMOVE",
     "SKELETON_ACTIONS",
+    "STAGES",
     "Body",
     "Robot",
     "apply_attributes",
@@ -116,6 +117,10 @@ N_ATTRS = len(ATTR_NAMES)
 
 NOOP, ADD, REMOVE = 0, 1, 2
 SKELETON_ACTIONS = ("no-op", "add child", "remove")
+
+#: The policy stages of a robot trajectory, in the order of the observations' stage one-hot
+#: (the graph policy's contract: :mod:`edison.models.gnn` reads them from here).
+STAGES = ("skeleton", "attribute", "control")
 
 #: Bones shorter than this get a sphere of the body's radius instead of a capsule (MuJoCo
 #: rejects capsules whose end points nearly coincide).

@@ -87,9 +87,9 @@ import mujoco
 import numpy as np
 
 from edison.core.task import ControlEnv, StepResult
-from edison.models.gnn import STAGES  # the stage one-hot's order is the graph policy's contract
 from edison.tasks.robots import mjcf
 from edison.tasks.robots.body import (
+    STAGES,
     Robot,
     attribute_mask,
     body_slots,
@@ -183,7 +183,7 @@ def graph_observation(robots: Sequence[Robot], max_nodes: int, stage: str,
     mask = np.zeros((b, max_nodes), dtype=bool)
     parent = np.full((b, max_nodes), -1, dtype=np.int64)
     slot = np.zeros((b, max_nodes), dtype=np.int64)
-    stage_oh = np.zeros((b, 3), dtype=np.float32)
+    stage_oh = np.zeros((b, len(STAGES)), dtype=np.float32)
     stage_oh[:, STAGES.index(stage)] = 1.0
     obs = {"nodes": nodes, "node_mask": mask, "parent": parent, "slot": slot, "stage": stage_oh}
     if stage == "skeleton":
@@ -538,8 +538,8 @@ class RobotEnv(ControlEnv):
         if self.spec.phase_period is not None:
             phase = np.fmod(self._state[sl, self._q0] / self.spec.phase_period, 1.0)
             nodes[:, :, DEPTH_FEATURES] = np.where(self._mask[sl], phase[:, None], 0.0)
-        stage = np.zeros((b, 3), dtype=np.float32)
-        stage[:, 2] = 1.0  # control
+        stage = np.zeros((b, len(STAGES)), dtype=np.float32)
+        stage[:, STAGES.index("control")] = 1.0
         return {
             "nodes": nodes,
             "node_mask": self._mask[sl],
