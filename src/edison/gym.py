@@ -56,6 +56,7 @@ except ImportError as _err:  # pragma: no cover - depends on the installation
 from edison.core.task import DesignError
 from edison.tasks.robots import body as rb
 from edison.tasks.robots.env import DEPTH_FEATURES, N_ATTRS
+from edison.tasks.robots.kinematics import kinematics
 from edison.tasks.robots.specs import SPECS, RobotSpec
 from edison.tasks.robots.task import _gl_state
 
@@ -131,42 +132,20 @@ def load_design(design: Any, task: Any) -> rb.Robot:
         raise DesignError(f"{where}{err}") from None
 
 
-def _feature_bounds(spec: RobotSpec, n: int, sim_width: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(low, high)`` float32 ``[n, F]`` of the control features (layout of ``RobotEnv``).
+def _feature_bounds(spec: RobotSpec, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(low, high)`` float32 ``[n, F]`` of the control features (layout of ``RobotEnv``): the
+    one-hots in ``[0, 1]``, the design values in ``[-1, 1]``, the simulation features of the
+    root (row 0) and of the other bodies as the task's kinematics bounds them
+    (:meth:`~edison.tasks.robots.kinematics.Kinematics.sim_bounds`).
 
     Entries that are always 0 get ``[-1, 1]`` (a zero-width interval draws a warning from
     Gymnasium's checker on every ``make``).
     """
-    f = DEPTH_FEATURES + sim_width + N_ATTRS
-    lo = np.full((n, f), -np.inf, dtype=np.float32)
-    hi = np.full((n, f), np.inf, dtype=np.float32)
-    lo[:, :DEPTH_FEATURES], hi[:, :DEPTH_FEATURES] = 0.0, 1.0
-    lo[:, DEPTH_FEATURES + sim_width :], hi[:, DEPTH_FEATURES + sim_width :] = -1.0, 1.0
-    c = float(spec.obs_velocity_clip)
-
-    def fix(rows: slice, cols: list[int], a: float, b: float) -> None:
-        for k in cols:
-            lo[rows, DEPTH_FEATURES + k] = a
-            hi[rows, DEPTH_FEATURES + k] = b
-
-    root, rest = slice(0, 1), slice(1, n)
-    if spec.plane == "xz":
-        o = 1 if spec.phase_period is not None else 0
-        if o:
-            fix(slice(0, n), [0], -1.0, 1.0)  # x / P - trunc(x / P)
-        fix(root, [o + 2, o + 3, o + 4], -c, c)  # [angle, height, angular velocity, vz, vx]
-        fix(rest, [o + 1, o + 3, o + 4], -1.0, 1.0)  # [q, 0, qdot, 0, 0]
-        fix(rest, [o + 2], -c, c)
-    elif spec.plane == "xy":
-        fix(root, [1, 2, 3], -c, c)  # [angle, vx, vy, angular velocity]
-        fix(rest, [1], -c, c)  # [q, qdot, 0, 0]
-        fix(rest, [2, 3], -1.0, 1.0)
-    else:
-        fix(root, [1, 2, 3, 4], -1.0, 1.0)  # [z, quaternion, qvel (6), 0, 0]
-        fix(root, list(range(5, 11)), -c, c)
-        fix(root, [11, 12], -1.0, 1.0)
-        fix(rest, list(range(11)), -1.0, 1.0)  # [0 x 11, q, qdot]
-        fix(rest, [12], -c, c)
+    sim_lo, sim_hi = kinematics(spec).sim_bounds(spec.obs_velocity_clip)
+    rows = np.minimum(np.arange(n), 1)  # the root's row, then the other bodies'
+    depth, design = np.ones((n, DEPTH_FEATURES), dtype=np.float32), np.ones((n, N_ATTRS), dtype=np.float32)
+    lo = np.concatenate([np.zeros_like(depth), sim_lo[rows], -design], axis=1)
+    hi = np.concatenate([depth, sim_hi[rows], design], axis=1)
     return lo, hi
 
 
@@ -220,7 +199,7 @@ class RobotDesignEnv(gymnasium.Env):
         self.node_dim = int(self._env.node_dim)
         self._act_idx = np.flatnonzero(first["act_mask"][0])
         self.n_actuated = int(self._act_idx.size)
-        lo, hi = _feature_bounds(self.robot_spec, n, int(self._env.sim_width))
+        lo, hi = _feature_bounds(self.robot_spec, n)
         self.observation_space = spaces.Box(low=lo.reshape(-1), high=hi.reshape(-1), dtype=np.float32)
         self.action_space = spaces.Box(low=-1.0, high=1.0, shape=(self.n_actuated,), dtype=np.float32)
         self._actions = np.zeros((1, self._env.max_nodes), dtype=np.float64)

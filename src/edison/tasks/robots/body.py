@@ -68,6 +68,7 @@ from typing import Any, Hashable
 import numpy as np
 
 from edison.core.task import DesignError
+from edison.tasks.robots.kinematics import kinematics
 from edison.tasks.robots.specs import SPECS, RobotSpec, get_spec
 
 __all__ = [
@@ -471,8 +472,8 @@ def bone_vectors(robot: Robot, spec: RobotSpec | None = None) -> np.ndarray:
     s = robot.spec if spec is None else spec
     vals = attribute_values(robot, s)
     bones = np.zeros((robot.n_bodies, 3), dtype=np.float64)
-    second = 2 if s.plane == "xz" else 1
-    bones[:, 0] = vals[:, OFFSET_A]
+    first, second = kinematics(s).offset_axes
+    bones[:, first] = vals[:, OFFSET_A]
     bones[:, second] = vals[:, OFFSET_B]
     return np.nan_to_num(bones, nan=0.0)  # an inert root offset is a zero-length bone
 

@@ -14,7 +14,8 @@ Observations (batch first, ``N = structural_max_bodies(spec)``, padding rows are
 ``nodes``      float32 ``[B, N, 4 + S + 5]``: depth one-hot (4), ``S`` simulation features, the
                5 stored design values (:func:`~edison.tasks.robots.body.attribute_obs`).
                ``S`` (:func:`sim_width`) and the features, velocities clipped to
-               ``+/- spec.obs_velocity_clip``:
+               ``+/- spec.obs_velocity_clip``, as the task's
+               :mod:`~edison.tasks.robots.kinematics` lays them out:
 
                * ``"xz"``: root ``[angle, height, angular velocity, vz, vx]``,
                  others ``[q, 0, qdot, 0, 0]``; Gap Crosser leads every body's features with
@@ -97,6 +98,7 @@ from edison.tasks.robots.body import (
     skeleton_mask,
     structural_max_bodies,
 )
+from edison.tasks.robots.kinematics import kinematics
 from edison.tasks.robots.specs import RobotSpec, get_spec
 
 _log = logging.getLogger("edison.robots")
@@ -128,17 +130,7 @@ _MAX_RAISES = 400  # 20 m at 0.05 m per raise: far beyond any valid robot's reac
 
 def sim_width(spec: RobotSpec | str) -> int:
     """``S``: the number of simulation features per node of the task's control observations."""
-    s = get_spec(spec)
-    if s.plane == "xz":
-        return 5 + (1 if s.phase_period is not None else 0)
-    if s.plane == "xy":
-        return 4
-    return 13
-
-
-def _root_coords(spec: RobotSpec) -> tuple[int, int]:
-    """``(nq, nv)`` of the root joints."""
-    return (7, 6) if spec.plane == "3d" else (3, 3)
+    return kinematics(spec).sim_width
 
 
 # -- design-side graph arrays -----------------------------------------------------------------------
@@ -240,9 +232,6 @@ def raise_until_free(model: mujoco.MjModel, data: mujoco.MjData, z_index: int, s
 
 
 # -- pictures ---------------------------------------------------------------------------------------
-#: Free-camera angles of the pictures (degrees): from -y, slightly down for the planar tasks with
-#: gravity, from above for Swimmer, from higher up for 3D.
-VIEW_ANGLES = {"xz": (90.0, -15.0), "xy": (90.0, -89.0), "3d": (90.0, -30.0)}
 _VIEW_MARGIN = 1.12  # the framed box's half extents times this: a margin around the robot
 
 
@@ -257,7 +246,10 @@ def frame_view(
     animations, where limbs swing out) and a strip of the ground under the robot (the floor or the
     top of the terrain, 0.1 m of it); over the Gap Crosser terrain it is at least one gap period
     plus the widest gap long, so a whole gap is in every picture. The distance puts every corner
-    of the box inside the frame, with a margin."""
+    of the box inside the frame, with a margin. The angles are the kinematics' ``view_angles``:
+    from -y, slightly down for the planar tasks with gravity, from above for Swimmer, from higher
+    up for 3D."""
+    kin = kinematics(spec)
     robot = model.geom_bodyid != 0
     centre, radius = data.geom_xpos[robot], model.geom_rbound[robot]
     lo = (centre - radius[:, None]).min(axis=0)
@@ -266,10 +258,10 @@ def frame_view(
         root = data.xpos[1]
         r = float((np.linalg.norm(centre - root, axis=1) + radius).max())
         lo, hi = root - r, root + r
-        if spec.plane != "xy":  # nothing goes below the ground
+        if kin.grounded:  # nothing goes below the ground
             lo[2] = max(lo[2], (spec.terrain.top if spec.terrain is not None else 0.0) - 0.1)
-    azimuth, elevation = VIEW_ANGLES[spec.plane]
-    if spec.plane != "xy":
+    azimuth, elevation = kin.view_angles
+    if kin.grounded:
         ground = spec.terrain.top if spec.terrain is not None else 0.0
         lo[2] = min(lo[2], ground - 0.1)
     if spec.terrain is not None:
@@ -356,13 +348,13 @@ class RobotEnv(ControlEnv):
         self.failure_penalty = failure_penalty
         self.cache_size = int(cache_size)
         self.max_nodes = N = structural_max_bodies(s)
-        self.sim_width = S = sim_width(s)
+        self.kinematics = kin = kinematics(s)
+        self.sim_width = S = kin.sim_width
         self.node_dim = DEPTH_FEATURES + S + N_ATTRS
         self.frame_skip = int(s.frame_skip)
         self.control_dt = float(s.control_dt)
-        rq, rv = _root_coords(s)
-        self._nq_max = rq + N - 1
-        self._nv_max = rv + N - 1
+        self._nq_max = kin.root_nq + N - 1
+        self._nv_max = kin.root_nv + N - 1
         self._q0 = 1  # state row: [0, qpos (padded), clipped qvel (padded)]
         self._v0 = 1 + self._nq_max
         self._state = np.zeros((ne, 1 + self._nq_max + self._nv_max), dtype=np.float64)
@@ -423,27 +415,14 @@ class RobotEnv(ControlEnv):
         except Exception as err:  # any build error fails the design, never the caller
             return _Compiled(design, None, f"{type(err).__name__}: {err}", n, 0, 0, 0, nodes, g.mask,
                              g.parent, g.slot, act, gather)
-        q, v = self._q0, self._v0
-        if s.plane == "xz":
-            o = 1 if s.phase_period is not None else 0  # column 0: the phase, filled in observe
-            gather[0, o : o + 5] = (q + 2, q + 1, v + 2, v + 1, v + 0)
-            gather[1:n, o] = q + qadr
-            gather[1:n, o + 2] = v + vadr
-        elif s.plane == "xy":
-            gather[0] = (q + 2, v + 0, v + 1, v + 2)
-            gather[1:n, 0] = q + qadr
-            gather[1:n, 1] = v + vadr
-        else:
-            gather[0, :11] = [q + 2, q + 3, q + 4, q + 5, q + 6] + [v + k for k in range(6)]
-            gather[1:n, 11] = q + qadr
-            gather[1:n, 12] = v + vadr
+        self.kinematics.fill_gather(gather, self._q0, self._v0, qadr, vadr, n)
         return _Compiled(design, model, "", n, model.nu, model.nq, model.nv, nodes, g.mask, g.parent,
                          g.slot, act, gather)
 
     def _check_layout(self, model: mujoco.MjModel, n: int) -> tuple[np.ndarray, np.ndarray]:
         """qpos / qvel addresses of the hinges of bodies ``1..n-1``; checks the layout the env
         relies on (root coordinates first, actuator ``k`` on body ``k + 1``)."""
-        rq, rv = _root_coords(self.spec)
+        rq, rv = self.kinematics.root_nq, self.kinematics.root_nv
         if model.nbody != n + 1 or model.nu != n - 1:
             raise ValueError(f"model has {model.nbody - 1} bodies and {model.nu} motors for a {n}-body robot")
         jnt = model.body_jntadr[2 : n + 1]
@@ -516,14 +495,11 @@ class RobotEnv(ControlEnv):
         r = s.reset_noise
         qpos = model.qpos0 + rng.uniform(-r, r, size=model.nq)
         qvel = rng.uniform(-r, r, size=model.nv)
-        if s.plane == "3d":
-            if s.reset_root_z is not None:
-                qpos[2] = s.reset_root_z
-            qpos[3:7] /= np.linalg.norm(qpos[3:7])
+        self.kinematics.place_root(qpos)
         data.qpos[:] = qpos
         data.qvel[:] = qvel
         if s.reset_raise_until_free:
-            raise_until_free(model, data, 1, s.reset_raise_step)
+            raise_until_free(model, data, self.kinematics.height_index, s.reset_raise_step)
         else:
             mujoco.mj_forward(model, data)
         if data.warning.number.any() or not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
@@ -614,25 +590,7 @@ class RobotEnv(ControlEnv):
         fail_term = np.where(failed, self.failure_penalty, 0.0)
         reward = forward + alive + ctrl_term + fail_term
 
-        alive_ok = np.ones(b, dtype=bool)
-        if s.plane == "3d":
-            h = q[:, 2]
-            w, qx, qy, qz = q[:, 3], q[:, 4], q[:, 5], q[:, 6]
-            zz = (w * w + qz * qz - qx * qx - qy * qy) / np.maximum(w * w + qx * qx + qy * qy + qz * qz, 1e-12)
-            if s.max_tilt_deg is not None:
-                alive_ok &= zz > math.cos(math.radians(s.max_tilt_deg))
-        elif s.plane == "xz":
-            h = q[:, 1]
-            if s.max_root_angle_deg is not None:
-                alive_ok &= np.abs(q[:, 2]) < math.radians(s.max_root_angle_deg)
-        else:
-            h = None
-        if h is not None:
-            if s.min_height is not None:
-                alive_ok &= h > s.min_height
-            if s.max_height is not None:
-                alive_ok &= h < s.max_height
-        terminated = failed | ~alive_ok
+        terminated = failed | ~self.kinematics.healthy(q)
         self._steps[sl] += 1
         truncated = (self._steps[sl] >= self.max_episode_steps) & ~terminated
         self._running[sl] = ~(terminated | truncated)
@@ -669,8 +627,7 @@ class RobotEnv(ControlEnv):
         if sim is None:
             return
         model, data = sim[0], sim[1]
-        # the root's x and y (the xz tasks: y 0): the root joints' qpos are world coordinates
-        root = np.array([data.qpos[0], 0.0 if self.spec.plane == "xz" else data.qpos[1], 0.0])
+        root = np.array([*self.kinematics.root_xy(data.qpos), 0.0])  # the xz tasks: y 0
         view = self._views[int(slot)]
         if view is None or view[0] != aspect:
             lookat, distance, az, el = frame_view(model, data, self.spec, aspect, reach=True)

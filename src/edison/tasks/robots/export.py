@@ -35,6 +35,7 @@ from edison.core.jsonfile import read_json
 from edison.core.task import DesignError
 from edison.tasks.robots import body as rb
 from edison.tasks.robots.env import raise_until_free, robot_model_xml
+from edison.tasks.robots.kinematics import kinematics
 from edison.tasks.robots.specs import SPECS, RobotSpec
 
 __all__ = ["export_mjcf", "load_best_design", "read_best_entry", "standalone_mjcf", "start_qpos"]
@@ -149,10 +150,10 @@ def start_qpos(model: mujoco.MjModel, spec: RobotSpec) -> np.ndarray:
     """
     data = mujoco.MjData(model)
     data.qpos[:] = model.qpos0
-    if spec.plane == "3d" and spec.reset_root_z is not None:
-        data.qpos[2] = spec.reset_root_z
+    kin = kinematics(spec)
+    kin.place_root(data.qpos)
     if spec.reset_raise_until_free:
-        raise_until_free(model, data, 1, spec.reset_raise_step)
+        raise_until_free(model, data, kin.height_index, spec.reset_raise_step)
     return data.qpos.copy()
 
 

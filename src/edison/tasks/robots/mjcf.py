@@ -6,10 +6,11 @@ Layout of a compiled model (names are deterministic, ``i`` is the body's index i
   other body's frame is at its start, i.e. at its parent's bone end, so its ``pos`` (relative to
   the parent's frame) is the parent's bone vector. At ``qpos0`` all body frames are aligned with
   the world, and MuJoCo's body id of ``b{i}`` is ``i + 1`` (the canonical order is depth-first).
-* Root joints: ``"xz"`` tasks ``root_x`` (slide x), ``root_z`` (slide z, ``ref`` = the root's
-  start height, so its qpos is the root height) and ``root_rot`` (hinge y, unactuated);
-  ``"xy"``: ``root_x``, ``root_y``, ``root_rot`` (hinge z); ``"3d"``: ``root_free``. So qpos
-  starts with the root's coordinates, then one hinge angle per non-root body in body order.
+* Root joints (:attr:`~edison.tasks.robots.kinematics.Kinematics.root_joints`): ``"xz"`` tasks
+  ``root_x`` (slide x), ``root_z`` (slide z, ``ref`` = the root's start height, so its qpos is
+  the root height) and ``root_rot`` (hinge y, unactuated); ``"xy"``: ``root_x``, ``root_y``,
+  ``root_rot`` (hinge z); ``"3d"``: ``root_free``. So qpos starts with the root's coordinates,
+  then one hinge angle per non-root body in body order.
 * Every non-root body: hinge ``j{i}`` at its start (axis from
   :func:`~edison.tasks.robots.body.hinge_axes`), range ``+/- spec.joint_range_deg``, and a motor
   ``m{i}`` on it with the body's gear and ``ctrlrange [-1, 1]``; actuator ``k`` drives body
@@ -42,6 +43,7 @@ from edison.tasks.robots.body import (
     bone_vectors,
     hinge_axes,
 )
+from edison.tasks.robots.kinematics import kinematics
 from edison.tasks.robots.specs import GapTerrain, RobotSpec
 
 __all__ = ["build_model", "compile_mjcf"]
@@ -59,24 +61,20 @@ def _v(xs) -> str:
 
 
 def _camera(spec: RobotSpec) -> str:
-    if spec.plane == "xz":
-        return '<camera name="track" mode="trackcom" pos="0 -4 0" xyaxes="1 0 0 0 0 1"/>'
-    if spec.plane == "xy":
-        return '<camera name="track" mode="trackcom" pos="0 -1 7" xyaxes="1 0 0 0 1 0"/>'
-    return '<camera name="track" mode="trackcom" pos="0 -6 3" xyaxes="1 0 0 0 0.447 0.894"/>'
+    pos, xyaxes = kinematics(spec).track_camera
+    return f'<camera name="track" mode="trackcom" pos="{pos}" xyaxes="{xyaxes}"/>'
 
 
 def _root_joints(spec: RobotSpec) -> list[str]:
     arm = f'armature="{_f(spec.root_joint_armature)}" damping="{_f(spec.root_joint_damping)}" limited="false"'
-    if spec.plane == "3d":
-        return ['<freejoint name="root_free"/>']
-    second = ("root_z", "0 0 1", spec.root_pos[2]) if spec.plane == "xz" else ("root_y", "0 1 0", spec.root_pos[1])
-    rot_axis = "0 1 0" if spec.plane == "xz" else "0 0 1"
-    return [
-        f'<joint name="root_x" type="slide" axis="1 0 0" pos="0 0 0" ref="{_f(spec.root_pos[0])}" {arm}/>',
-        f'<joint name="{second[0]}" type="slide" axis="{second[1]}" pos="0 0 0" ref="{_f(second[2])}" {arm}/>',
-        f'<joint name="root_rot" type="hinge" axis="{rot_axis}" pos="0 0 0" {arm}/>',
-    ]
+    out = []
+    for j in kinematics(spec).root_joints:
+        if j.kind == "free":
+            out.append(f'<freejoint name="{j.name}"/>')
+            continue
+        ref = "" if j.ref_axis is None else f' ref="{_f(spec.root_pos[j.ref_axis])}"'
+        out.append(f'<joint name="{j.name}" type="{j.kind}" axis="{j.axis}" pos="0 0 0"{ref} {arm}/>')
+    return out
 
 
 def _geom(i: int, bone: np.ndarray, radius: float, ext: float, friction: float) -> str:
