@@ -91,6 +91,37 @@ def test_exported_mjcf_loads_alone_and_matches_the_model(name, tmp_path):
         np.testing.assert_allclose(dg.qpos, got.qpos0)
 
 
+@pytest.mark.parametrize("name", TASKS)
+def test_one_start_pose_for_episodes_and_the_keyframe(name):
+    """The exported keyframe is the env's start pose without noise; an episode starts from the
+    same function with its seed's noise (3D: the root at its reset height either way)."""
+    from edison.tasks.robots.env import RobotEnv, robot_model_xml, start_pose
+    from edison.tasks.robots.export import start_qpos
+
+    spec, robot = SPECS[name], grown(name, 4)
+    model = mujoco.MjModel.from_xml_string(robot_model_xml(robot, spec))
+    data = mujoco.MjData(model)
+    start_pose(model, data, spec)
+    keyed = mujoco.MjModel.from_xml_string(standalone_mjcf(robot, spec))
+    np.testing.assert_array_equal(keyed.key_qpos[0], data.qpos)
+    np.testing.assert_array_equal(start_qpos(model, spec), data.qpos)
+    assert not data.qvel.any()
+    env = RobotEnv(name, 1)
+    env.reset([0], [robot], [5])
+    start_pose(model, data, spec, np.random.default_rng(5))
+    np.testing.assert_array_equal(env.slot_data(0)[1].qpos, data.qpos)
+    np.testing.assert_array_equal(env.slot_data(0)[1].qvel, data.qvel)
+    if name == "locomotion3d":
+        assert data.qpos[2] == keyed.key_qpos[0][2] == spec.reset_root_z
+
+
+def test_numbers_are_written_one_way_in_models_and_headers():
+    assert [mjcf.number(v) for v in (0.0, -0.0, 0.1, 1 / 3, 200, -1e-4, 1e20)] == [
+        "0", "0", "0.1", "0.333333333333", "200", "-0.0001", "1e+20"]
+    text = standalone_mjcf(rb.seed_robot("swimmer"))
+    assert "steps of 0.01 s (control dt 0.04 s)" in text and 'timestep="0.01"' in text
+
+
 def test_exported_mjcf_round_trips(tmp_path):
     robot = grown("locomotion2d", seed=3)
     out = export_mjcf(make_run(tmp_path, robot), tmp_path / "robot.xml")

@@ -58,9 +58,9 @@ did not terminate on that step.
 
 Reset
 -----
-``qpos = qpos0 + U(-r, r)``, ``qvel = U(-r, r)`` with ``r = spec.reset_noise`` from
-``numpy.random.default_rng(seed)``; 3D: the root height is then set to ``spec.reset_root_z`` and
-the root quaternion renormalised. Where the spec sets ``reset_raise_until_free`` (Gap Crosser),
+:func:`start_pose`: ``qpos = qpos0 + U(-r, r)``, ``qvel = U(-r, r)`` with ``r = spec.reset_noise``
+from ``numpy.random.default_rng(seed)``; 3D: the root height is then set to ``spec.reset_root_z``
+and the root quaternion renormalised. Where the spec sets ``reset_raise_until_free`` (Gap Crosser),
 the robot is then raised in steps of ``spec.reset_raise_step`` until no robot geom touches a
 ground geom (a geom of the world body; contacts within the margin count); robot geoms touching
 each other do not stop the raise, and robots are only raised, never lowered. Every other task
@@ -120,6 +120,7 @@ __all__ = [
     "raise_until_free",
     "robot_model_xml",
     "sim_width",
+    "start_pose",
 ]
 
 DEPTH_FEATURES = 4
@@ -229,6 +230,30 @@ def raise_until_free(model: mujoco.MjModel, data: mujoco.MjData, z_index: int, s
         mujoco.mj_forward(model, data)
         k += 1
     return k
+
+
+def start_pose(model: mujoco.MjModel, data: mujoco.MjData, spec: RobotSpec,
+               rng: np.random.Generator | None = None) -> None:
+    """Put ``data`` in the pose an episode starts from, after ``mj_forward``: ``qpos0`` and zero
+    velocities, plus the reset noise ``U(-r, r)`` on both (``r = spec.reset_noise``, drawn from
+    ``rng``: qpos first; none without ``rng``); the root placed by the task's kinematics (3D: at
+    ``spec.reset_root_z``, quaternion renormalised); then, where ``spec.reset_raise_until_free``,
+    raised until it no longer touches the ground (:func:`raise_until_free`)."""
+    mujoco.mj_resetData(model, data)
+    kin = kinematics(spec)
+    if rng is None:
+        qpos, qvel = model.qpos0.copy(), np.zeros(model.nv)
+    else:
+        r = spec.reset_noise
+        qpos = model.qpos0 + rng.uniform(-r, r, size=model.nq)
+        qvel = rng.uniform(-r, r, size=model.nv)
+    kin.place_root(qpos)
+    data.qpos[:] = qpos
+    data.qvel[:] = qvel
+    if spec.reset_raise_until_free:
+        raise_until_free(model, data, kin.height_index, spec.reset_raise_step)
+    else:
+        mujoco.mj_forward(model, data)
 
 
 # -- pictures ---------------------------------------------------------------------------------------
@@ -476,7 +501,9 @@ class RobotEnv(ControlEnv):
         model = c.model
         data = old[1] if old is not None and old[0] is model else mujoco.MjData(model)
         try:
-            self._initial_state(model, data, np.random.default_rng(seed))
+            start_pose(model, data, self.spec, np.random.default_rng(seed))
+            if data.warning.number.any() or not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+                raise RuntimeError("the initial state is unstable")
         except Exception as err:  # a design that cannot even be placed fails like a build error
             self._failed[slot] = True
             self._errors[slot] = f"reset: {type(err).__name__}: {err}"
@@ -488,22 +515,6 @@ class RobotEnv(ControlEnv):
         qrow[:] = data.qpos
         np.clip(data.qvel, -self.spec.obs_velocity_clip, self.spec.obs_velocity_clip, out=vrow)
         self._sim[slot] = (model, data, data.ctrl, data.qpos, data.qvel, qrow, vrow, data.warning.number, c.n)
-
-    def _initial_state(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
-        s = self.spec
-        mujoco.mj_resetData(model, data)
-        r = s.reset_noise
-        qpos = model.qpos0 + rng.uniform(-r, r, size=model.nq)
-        qvel = rng.uniform(-r, r, size=model.nv)
-        self.kinematics.place_root(qpos)
-        data.qpos[:] = qpos
-        data.qvel[:] = qvel
-        if s.reset_raise_until_free:
-            raise_until_free(model, data, self.kinematics.height_index, s.reset_raise_step)
-        else:
-            mujoco.mj_forward(model, data)
-        if data.warning.number.any() or not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
-            raise RuntimeError("the initial state is unstable")
 
     def observe(self, slots: Any) -> dict[str, np.ndarray]:
         sl = self._as_slots(slots)

@@ -34,8 +34,8 @@ from edison.core.checkpoint import atomic_write_text
 from edison.core.jsonfile import read_json
 from edison.core.task import DesignError
 from edison.tasks.robots import body as rb
-from edison.tasks.robots.env import raise_until_free, robot_model_xml
-from edison.tasks.robots.kinematics import kinematics
+from edison.tasks.robots.env import robot_model_xml, start_pose
+from edison.tasks.robots.mjcf import number
 from edison.tasks.robots.specs import SPECS, RobotSpec
 
 __all__ = ["export_mjcf", "load_best_design", "read_best_entry", "standalone_mjcf", "start_qpos"]
@@ -136,24 +136,14 @@ def _comment_safe(text: str) -> str:
     return out[:-1] + "- " if out.endswith("-") else out
 
 
-def _num(x: float) -> str:
-    v = float(x)
-    return "0" if v == 0.0 else f"{v:.12g}"
-
-
 def start_qpos(model: mujoco.MjModel, spec: RobotSpec) -> np.ndarray:
-    """The pose an episode of the training environment starts from, before its reset noise.
-
-    ``qpos0``; 3D: the root at ``spec.reset_root_z``; where ``spec.reset_raise_until_free``
-    (Gap Crosser): raised in steps of ``spec.reset_raise_step`` until no robot geom touches the
-    ground.
+    """The pose an episode of the training environment starts from, before its reset noise
+    (:func:`~edison.tasks.robots.env.start_pose` without noise): ``qpos0``; 3D: the root at
+    ``spec.reset_root_z``; where ``spec.reset_raise_until_free`` (Gap Crosser): raised in steps
+    of ``spec.reset_raise_step`` until no robot geom touches the ground.
     """
     data = mujoco.MjData(model)
-    data.qpos[:] = model.qpos0
-    kin = kinematics(spec)
-    kin.place_root(data.qpos)
-    if spec.reset_raise_until_free:
-        raise_until_free(model, data, kin.height_index, spec.reset_raise_step)
+    start_pose(model, data, spec)
     return data.qpos.copy()
 
 
@@ -170,18 +160,18 @@ def _header(robot: rb.Robot, spec: RobotSpec, description: str | None, notes: Se
         "",
         f"layout: bodies b0..b{n - 1} (b0 is the root), hinge j<i> and motor m<i> on every other body",
         "  (actuator k drives body k + 1, ctrlrange -1..1, gear from the design)",
-        f"control: each action is held for {spec.frame_skip} steps of {_num(spec.timestep)} s "
-        f"(control dt {_num(spec.control_dt)} s); episodes last at most {spec.max_episode_steps} actions",
+        f"control: each action is held for {spec.frame_skip} steps of {number(spec.timestep)} s "
+        f"(control dt {number(spec.control_dt)} s); episodes last at most {spec.max_episode_steps} actions",
         "keyframe 'start': the initial pose; episodes start there with U(-r, r) noise on qpos and qvel, "
-        f"r = {_num(spec.reset_noise)}",
+        f"r = {number(spec.reset_noise)}",
         "load: mujoco.MjModel.from_xml_path(path); view: mujoco.viewer.launch(model)",
     ]
     if spec.terrain is not None:
         t = spec.terrain
         lines.insert(
             3 + len(notes),
-            f"terrain: Transform2Act's gap height field, ground from x {_num(t.x_start)} to {_num(t.x_end)}, "
-            f"top z {_num(t.top)}, pits at z {_num(t.bottom)}, a gap every {t.period:.4f} m",
+            f"terrain: Transform2Act's gap height field, ground from x {number(t.x_start)} to {number(t.x_end)}, "
+            f"top z {number(t.top)}, pits at z {number(t.bottom)}, a gap every {t.period:.4f} m",
         )
     body = "\n".join(("  " + _comment_safe(s)).rstrip() for s in lines)
     return "<!--\n" + body + "\n-->\n"
@@ -215,7 +205,7 @@ def standalone_mjcf(
         raise DesignError(f"the {spec.name} design has no finite initial pose")
     key = (
         "<keyframe>\n"
-        f'<key name="start" qpos="{" ".join(_num(v) for v in qpos)}"/>\n'
+        f'<key name="start" qpos="{" ".join(number(v) for v in qpos)}"/>\n'
         "</keyframe>\n"
     )
     end = xml.rindex("</mujoco>")

@@ -46,10 +46,12 @@ from edison.tasks.robots.body import (
 from edison.tasks.robots.kinematics import kinematics
 from edison.tasks.robots.specs import GapTerrain, RobotSpec
 
-__all__ = ["build_model", "compile_mjcf"]
+__all__ = ["build_model", "compile_mjcf", "number"]
 
 
-def _f(x: float) -> str:
+def number(x: float) -> str:
+    """A number as the model files write it: ``"0"`` for zero (of either sign), else 12
+    significant digits (``%.12g``)."""
     v = float(x)
     if v == 0.0:
         return "0"
@@ -57,7 +59,7 @@ def _f(x: float) -> str:
 
 
 def _v(xs) -> str:
-    return " ".join(_f(x) for x in xs)
+    return " ".join(number(x) for x in xs)
 
 
 def _camera(spec: RobotSpec) -> str:
@@ -66,24 +68,24 @@ def _camera(spec: RobotSpec) -> str:
 
 
 def _root_joints(spec: RobotSpec) -> list[str]:
-    arm = f'armature="{_f(spec.root_joint_armature)}" damping="{_f(spec.root_joint_damping)}" limited="false"'
+    arm = f'armature="{number(spec.root_joint_armature)}" damping="{number(spec.root_joint_damping)}" limited="false"'
     out = []
     for j in kinematics(spec).root_joints:
         if j.kind == "free":
             out.append(f'<freejoint name="{j.name}"/>')
             continue
-        ref = "" if j.ref_axis is None else f' ref="{_f(spec.root_pos[j.ref_axis])}"'
+        ref = "" if j.ref_axis is None else f' ref="{number(spec.root_pos[j.ref_axis])}"'
         out.append(f'<joint name="{j.name}" type="{j.kind}" axis="{j.axis}" pos="0 0 0"{ref} {arm}/>')
     return out
 
 
 def _geom(i: int, bone: np.ndarray, radius: float, ext: float, friction: float) -> str:
     length = float(np.linalg.norm(bone))
-    fr = f'friction="{_f(friction)} 0.005 0.0001"'
+    fr = f'friction="{number(friction)} 0.005 0.0001"'
     if length < MIN_BONE_LENGTH:
-        return f'<geom name="g{i}" type="sphere" pos="0 0 0" size="{_f(radius)}" {fr}/>'
+        return f'<geom name="g{i}" type="sphere" pos="0 0 0" size="{number(radius)}" {fr}/>'
     start = -ext * bone / length
-    return f'<geom name="g{i}" type="capsule" fromto="{_v(start)} {_v(bone)}" size="{_f(radius)}" {fr}/>'
+    return f'<geom name="g{i}" type="capsule" fromto="{_v(start)} {_v(bone)}" size="{number(radius)}" {fr}/>'
 
 
 @lru_cache(maxsize=8)
@@ -98,7 +100,7 @@ def _terrain_asset(terrain: GapTerrain) -> str:
 
 def _terrain_geoms(terrain: GapTerrain) -> list[str]:
     return [
-        f'<geom name="terrain{k}" type="hfield" hfield="terrain" pos="{_f(x)} 0 {_f(terrain.z)}" '
+        f'<geom name="terrain{k}" type="hfield" hfield="terrain" pos="{number(x)} 0 {number(terrain.z)}" '
         f'condim="3" contype="1" conaffinity="1" material="ground"/>'
         for k, x in enumerate(terrain.copies_x)
     ]
@@ -125,15 +127,15 @@ def compile_mjcf(robot: Robot, spec: RobotSpec, terrain: GapTerrain | None = Non
     else:
         contact = 'contype="1" conaffinity="0"'  # robot geoms touch only the ground
     geom_default = (
-        f'<geom condim="{spec.geom_condim}" {contact} density="{_f(spec.geom_density)}" '
-        f'margin="{_f(spec.geom_margin)}" rgba="0.98 0.54 0.56 1"'
+        f'<geom condim="{spec.geom_condim}" {contact} density="{number(spec.geom_density)}" '
+        f'margin="{number(spec.geom_margin)}" rgba="0.98 0.54 0.56 1"'
         + (f' solimp="{_v(spec.geom_solimp)}"' if spec.geom_solimp is not None else "")
         + (f' solref="{_v(spec.geom_solref)}"' if spec.geom_solref is not None else "")
         + "/>"
     )
-    option = f'<option timestep="{_f(spec.timestep)}" integrator="{spec.integrator}"'
+    option = f'<option timestep="{number(spec.timestep)}" integrator="{spec.integrator}"'
     if spec.fluid_density or spec.fluid_viscosity:
-        option += f' density="{_f(spec.fluid_density)}" viscosity="{_f(spec.fluid_viscosity)}"'
+        option += f' density="{number(spec.fluid_density)}" viscosity="{number(spec.fluid_viscosity)}"'
     option += "/>"
 
     lines = [
@@ -141,7 +143,7 @@ def compile_mjcf(robot: Robot, spec: RobotSpec, terrain: GapTerrain | None = Non
         '<compiler angle="radian" inertiafromgeom="true" autolimits="true"/>',
         option,
         "<default>",
-        f'<joint armature="{_f(spec.joint_armature)}" damping="{_f(spec.joint_damping)}"/>',
+        f'<joint armature="{number(spec.joint_armature)}" damping="{number(spec.joint_damping)}"/>',
         geom_default,
         '<motor ctrllimited="true" ctrlrange="-1 1"/>',
         "</default>",
@@ -181,8 +183,8 @@ def compile_mjcf(robot: Robot, spec: RobotSpec, terrain: GapTerrain | None = Non
             lines.extend(_root_joints(spec))
             if spec.root_sphere_radius is not None:
                 lines.append(
-                    f'<geom name="g0" type="sphere" pos="0 0 0" size="{_f(spec.root_sphere_radius)}" '
-                    f'friction="{_f(spec.root_friction)} 0.005 0.0001"/>'
+                    f'<geom name="g0" type="sphere" pos="0 0 0" size="{number(spec.root_sphere_radius)}" '
+                    f'friction="{number(spec.root_friction)} 0.005 0.0001"/>'
                 )
             else:
                 lines.append(_geom(0, bones[0], vals[0, RADIUS], vals[0, EXT_START], spec.root_friction))
@@ -191,7 +193,7 @@ def compile_mjcf(robot: Robot, spec: RobotSpec, terrain: GapTerrain | None = Non
             lines.append(f'<body name="b{i}" pos="{_v(bones[parent])}">')
             lines.append(
                 f'<joint name="j{i}" type="hinge" pos="0 0 0" axis="{_v(axes[i])}" '
-                f'limited="true" range="{_f(-jr)} {_f(jr)}"/>'
+                f'limited="true" range="{number(-jr)} {number(jr)}"/>'
             )
             lines.append(_geom(i, bones[i], vals[i, RADIUS], vals[i, EXT_START], spec.limb_friction))
         for c in kids[i]:
@@ -202,7 +204,7 @@ def compile_mjcf(robot: Robot, spec: RobotSpec, terrain: GapTerrain | None = Non
     lines.append("</worldbody>")
     lines.append("<actuator>")
     for i in range(1, robot.n_bodies):
-        lines.append(f'<motor name="m{i}" joint="j{i}" gear="{_f(vals[i, GEAR])}"/>')
+        lines.append(f'<motor name="m{i}" joint="j{i}" gear="{number(vals[i, GEAR])}"/>')
     lines.append("</actuator>")
     lines.append("</mujoco>")
     return "\n".join(lines) + "\n"
