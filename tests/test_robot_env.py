@@ -196,6 +196,107 @@ def test_rewards_are_the_sum_of_named_terms(name):
     assert env.cached_designs() == len(designs)  # re-used designs are not recompiled
 
 
+TERMS = ("reward_forward", "reward_alive", "reward_ctrl", "reward_failure")
+
+
+def run_steps(task: RobotTask, designs, steps: int = 40):
+    """``steps`` steps of fixed random actions from fixed seeds (ended slots restart)."""
+    env = task.make_control_env(len(designs))
+    slots = reset_env(env, designs)
+    rng = np.random.default_rng(5)
+    out = []
+    for t in range(steps):
+        res = env.step(slots, random_actions(rng, len(slots), task.max_nodes))
+        out.append((res, env.observe(slots)["nodes"]))
+        done = res.terminated | res.truncated
+        if done.any():
+            env.reset(slots[done], [designs[s] for s in slots[done]], [50 + t + int(s) for s in slots[done]])
+    return out
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_reward_terms_are_summed_in_order(name):
+    from edison.tasks.robots.env import total_reward
+
+    task = RobotTask(name, max_episode_steps=25, failure_penalty=-2.0)
+    for res, _ in run_steps(task, [task.null_design(), grown(name, 6), rb.seed_robot("swimmer" if name != "swimmer" else "locomotion2d")]):
+        assert list(res.info)[: len(TERMS)] == list(TERMS)
+        terms = {k: res.info[k] for k in TERMS}
+        np.testing.assert_array_equal(res.reward, total_reward(terms))
+        np.testing.assert_array_equal(res.reward, ((terms["reward_forward"] + terms["reward_alive"])
+                                                   + terms["reward_ctrl"]) + terms["reward_failure"])
+        assert res.info["reward_failure"][2] == -2.0 and res.terminated[2]  # a robot of another task
+
+
+@pytest.mark.parametrize("name", ["swimmer", "locomotion2d"])
+def test_reward_weights_scale_their_terms_only(name):
+    """The weights change the reward and nothing else: the same states, ends and terms scaled."""
+    spec = SPECS[name]
+    designs = [grown(name, 7), grown(name, 8)]
+    base = run_steps(RobotTask(name, max_episode_steps=30), designs)
+    new = run_steps(RobotTask(name, max_episode_steps=30, forward_weight=2.0, alive_bonus=0.25, ctrl_cost=0.5),
+                    designs)
+    ctrl_scale = 0.5 / spec.ctrl_cost if spec.ctrl_cost else None
+    changed = False
+    for (a, nodes_a), (b, nodes_b) in zip(base, new):
+        np.testing.assert_array_equal(nodes_a, nodes_b)
+        np.testing.assert_array_equal(a.terminated, b.terminated)
+        np.testing.assert_array_equal(a.truncated, b.truncated)
+        np.testing.assert_array_equal(b.info["reward_forward"], 2.0 * a.info["reward_forward"])
+        np.testing.assert_array_equal(b.info["reward_alive"], 0.25)
+        assert (b.info["reward_ctrl"] < 0).all()
+        if ctrl_scale is not None:
+            np.testing.assert_allclose(b.info["reward_ctrl"], ctrl_scale * a.info["reward_ctrl"], rtol=1e-12)
+        else:
+            assert (a.info["reward_ctrl"] == 0).all()
+        changed |= bool((a.reward != b.reward).any())
+    assert changed
+
+
+def test_reward_weights_default_to_the_spec_and_are_checked():
+    for name in NAMES:
+        t = RobotTask(name)
+        assert (t.forward_weight, t.alive_bonus, t.ctrl_cost) == (1.0, SPECS[name].alive_bonus, SPECS[name].ctrl_cost)
+        env = t.make_control_env(1)
+        assert (env.forward_weight, env.alive_bonus, env.ctrl_cost) == (1.0, SPECS[name].alive_bonus,
+                                                                         SPECS[name].ctrl_cost)
+    assert RobotTask("swimmer", alive_bonus=1).alive_bonus == 1.0 and RobotTask("swimmer", ctrl_cost=0).ctrl_cost == 0.0
+    for bad in ({"forward_weight": "fast"}, {"alive_bonus": float("nan")}, {"ctrl_cost": float("inf")},
+                {"ctrl_cost": [1]}):
+        key = next(iter(bad))
+        with pytest.raises(ValueError, match=key):
+            RobotTask("locomotion2d", **bad)
+        with pytest.raises(ValueError, match=key):
+            RobotEnv("locomotion2d", 1, **bad)
+
+
+def test_reward_weights_are_task_arguments_of_the_command_line(tmp_path, capsys):
+    import json
+
+    from edison.cli import main
+    from edison.core.task import make_task
+
+    tiny = ["--steps", "60", "--set", "batch_size=30", "--set", "minibatch=30", "--set", "epochs=1",
+            "--set", "hidden=[8]", "--set", "eval_episodes=1", "--set", "top_k=1", "--set", "num_envs=2",
+            "--set", "workers=1", "--set", "torch_threads=1", "--set", "reeval_top=1", "--quiet",
+            "--task-arg", "max_episode_steps=5", "--task-arg", "skeleton_steps=1", "--task-arg", "attribute_steps=1"]
+    out = tmp_path / "run"
+    assert main(["train", "--task", "locomotion2d", "--out", str(out), *tiny,
+                 "--task-arg", "alive_bonus=0.5", "--set", "task.forward_weight=0"]) == 0
+    args = json.loads((out / "config.json").read_text())["task_args"]
+    assert args["alive_bonus"] == 0.5 and args["forward_weight"] == 0
+    task = make_task("locomotion2d", **args)
+    res = run_steps(task, [task.null_design()], steps=3)[0][0]
+    assert res.info["reward_alive"][0] == 0.5 and res.info["reward_forward"][0] == 0.0 and res.reward[0] == 0.5
+    capsys.readouterr()
+    for unknown in (["--task-arg", "alive_weight=1"], ["--set", "task.healthy_reward=1"]):
+        assert main(["train", "--task", "locomotion2d", "--out", str(tmp_path / "bad"), *tiny, *unknown]) == 2
+        msg = capsys.readouterr().err
+        assert msg.startswith("edison: error:") and unknown[1].split("=")[0].split(".")[-1] in msg
+        assert "alive_bonus" in msg and "ctrl_cost" in msg and "forward_weight" in msg
+    assert not (tmp_path / "bad").exists()
+
+
 # -- episode ends ---------------------------------------------------------------------------------------
 def step_once(env: RobotEnv, edit=None):
     env.reset([0], [rb.seed_robot(env.spec.name)], [0])

@@ -40,21 +40,29 @@ Actuator ``k`` of the model drives body ``k + 1``.
 
 Rewards (named in ``info``; the ``reward_*`` terms sum to the reward exactly)
 ------------------------------------------------------------------------------
-``reward_forward``  ``(x_after - x_before) / control_dt`` of the root's x (``qpos[0]``);
-``reward_alive``    ``spec.alive_bonus`` on every simulated step, the episode's last included;
-``reward_ctrl``     ``-spec.ctrl_cost * mean(ctrl ** 2)`` over the motors (clipped commands);
+A step is simulated (the commands applied, ``frame_skip`` MuJoCo steps, failures detected),
+then its reward terms are computed and added in this order (:func:`total_reward`), then the
+episode-end test runs. The weights are arguments of the env (and of the task):
+
+``reward_forward``  ``forward_weight * (x_after - x_before) / control_dt`` of the root's x
+                    (``qpos[0]``); ``forward_weight`` 1;
+``reward_alive``    ``alive_bonus`` on every simulated step, the episode's last included
+                    (default ``spec.alive_bonus``);
+``reward_ctrl``     ``-ctrl_cost * mean(ctrl ** 2)`` over the motors (clipped commands; default
+                    ``spec.ctrl_cost``);
 ``reward_failure``  ``failure_penalty`` on a step that failed (then the other terms are 0).
 
 Episode end
 -----------
-``terminated`` when the spec's tests fail after the step (planar: ``min_height < root height <
-max_height`` and ``|root hinge angle| < max_root_angle_deg``; 3D: the height test and ``tilt <
-max_tilt_deg`` with tilt the angle between the root's z axis and the world's; Swimmer: none), or
-when the step failed: the design did not build (``info["design_failed"] = 1``, on the first step
-of the episode) or the simulation went unstable (non-finite ``qpos``/``qvel``, any MuJoCo warning
-during the step, e.g. bad ``qacc``; ``info["unstable"] = 1``). A failed step never raises; its
-reward is ``failure_penalty``. ``truncated`` when ``max_episode_steps`` steps ran and the episode
-did not terminate on that step.
+``terminated`` when the spec's tests fail after the step (the kinematics' ``healthy``; planar:
+``min_height < root height < max_height`` and ``|root hinge angle| < max_root_angle_deg``; 3D:
+the height test and ``tilt < max_tilt_deg`` with tilt the angle between the root's z axis and
+the world's; Swimmer: none), or when the step failed: the design did not build
+(``info["design_failed"] = 1``, on the first step of the episode) or the simulation went
+unstable (non-finite ``qpos``/``qvel``, any MuJoCo warning during the step, e.g. bad ``qacc``;
+``info["unstable"] = 1``). A failed step never raises; its reward is ``failure_penalty``.
+``truncated`` when ``max_episode_steps`` steps ran and the episode did not terminate on that
+step.
 
 Reset
 -----
@@ -132,6 +140,46 @@ _MAX_RAISES = 400  # 20 m at 0.05 m per raise: far beyond any valid robot's reac
 def sim_width(spec: RobotSpec | str) -> int:
     """``S``: the number of simulation features per node of the task's control observations."""
     return kinematics(spec).sim_width
+
+
+def integer_at_least(name: str, value: Any, lo: int) -> int:
+    """``value`` as an ``int``; ``ValueError`` naming ``name`` unless it is an integer (not a
+    bool) ``>= lo``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
+        raise ValueError(f"{name} must be an integer >= {lo}; got {value!r}")
+    return int(value)
+
+
+def finite_number(name: str, value: Any) -> float:
+    """``float(value)``; ``ValueError`` naming ``name`` unless it is a finite number."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number; got {value!r}") from None
+    if not math.isfinite(out):
+        raise ValueError(f"{name} must be finite; got {value}")
+    return out
+
+
+def reward_weights(spec: RobotSpec, forward_weight: Any = 1.0, alive_bonus: Any = None,
+                   ctrl_cost: Any = None) -> tuple[float, float, float]:
+    """``(forward_weight, alive_bonus, ctrl_cost)`` checked finite, ``None`` standing for the
+    spec's ``alive_bonus`` / ``ctrl_cost``."""
+    return (
+        finite_number("forward_weight", forward_weight),
+        finite_number("alive_bonus", spec.alive_bonus if alive_bonus is None else alive_bonus),
+        finite_number("ctrl_cost", spec.ctrl_cost if ctrl_cost is None else ctrl_cost),
+    )
+
+
+def total_reward(terms: dict[str, np.ndarray]) -> np.ndarray:
+    """The reward terms added in their order: ``((t0 + t1) + t2) + ...``, so the reward is the
+    same float, bit for bit, as any sum of the same terms in the same order."""
+    values = list(terms.values())
+    total = values[0].copy()
+    for term in values[1:]:
+        total += term
+    return total
 
 
 # -- design-side graph arrays -----------------------------------------------------------------------
@@ -342,7 +390,8 @@ class RobotEnv(ControlEnv):
 
     Arguments: ``spec`` (a :class:`RobotSpec` or its name), ``num_envs``, ``max_episode_steps``
     (the time limit), ``failure_penalty`` (the reward of a failed step), ``cache_size`` (compiled
-    designs kept).
+    designs kept), and the weights of the reward terms (see the module docstring):
+    ``forward_weight`` (1), ``alive_bonus`` and ``ctrl_cost`` (``None``: the spec's).
     """
 
     def __init__(
@@ -352,28 +401,26 @@ class RobotEnv(ControlEnv):
         max_episode_steps: int = 1000,
         failure_penalty: float = 0.0,
         cache_size: int = 256,
+        *,
+        forward_weight: float = 1.0,
+        alive_bonus: float | None = None,
+        ctrl_cost: float | None = None,
     ):
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1; got {num_envs!r}")
-        if (
-            isinstance(max_episode_steps, bool)
-            or not isinstance(max_episode_steps, (int, np.integer))
-            or max_episode_steps < 1
-        ):
-            raise ValueError(f"max_episode_steps must be an integer >= 1; got {max_episode_steps!r}")
-        failure_penalty = float(failure_penalty)
-        if not math.isfinite(failure_penalty):
-            raise ValueError(f"failure_penalty must be finite; got {failure_penalty}")
-        if isinstance(cache_size, bool) or not isinstance(cache_size, (int, np.integer)) or cache_size < 0:
-            raise ValueError(f"cache_size must be an integer >= 0; got {cache_size!r}")
+        integer_at_least("num_envs", num_envs, 1)
+        integer_at_least("max_episode_steps", max_episode_steps, 1)
+        failure_penalty = finite_number("failure_penalty", failure_penalty)
+        integer_at_least("cache_size", cache_size, 0)
         _route_mujoco_warnings()
         self.spec = s = get_spec(spec)
+        self.kinematics = kin = kinematics(s)
         self.num_envs = ne = int(num_envs)
         self.max_episode_steps = int(max_episode_steps)
         self.failure_penalty = failure_penalty
+        self.forward_weight, self.alive_bonus, self.ctrl_cost = reward_weights(
+            s, forward_weight, alive_bonus, ctrl_cost
+        )
         self.cache_size = int(cache_size)
         self.max_nodes = N = structural_max_bodies(s)
-        self.kinematics = kin = kinematics(s)
         self.sim_width = S = kin.sim_width
         self.node_dim = DEPTH_FEATURES + S + N_ATTRS
         self.frame_skip = int(s.frame_skip)
@@ -550,15 +597,38 @@ class RobotEnv(ControlEnv):
 
     def step(self, slots: Any, actions: Any) -> StepResult:
         sl = self._as_slots(slots)
-        b = sl.size
-        a = self._actions(actions, b)
+        a = self._actions(actions, sl.size)
         if not self._running[sl].all():
             bad = sl[~self._running[sl]].tolist()
             raise ValueError(f"slots {bad} have no running episode (reset them first)")
-        s = self.spec
+        x_before, st, failed, unstable = self._simulate(sl, a)
+        q = st[:, self._q0 :]
+        terms = self._reward_terms(sl, a, x_before, q[:, 0], failed)
+        terminated = failed | ~self.kinematics.healthy(q)
+        self._steps[sl] += 1
+        truncated = (self._steps[sl] >= self.max_episode_steps) & ~terminated
+        self._running[sl] = ~(terminated | truncated)
+        return StepResult(
+            reward=total_reward(terms),
+            terminated=terminated,
+            truncated=truncated,
+            info={
+                **{f"reward_{name}": term for name, term in terms.items()},
+                "design_failed": self._failed[sl].astype(np.float64),
+                "unstable": unstable.astype(np.float64),
+                "x_position": q[:, 0].copy(),
+            },
+        )
+
+    def _simulate(self, sl: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Apply the commands ``a`` of slots ``sl`` and advance each simulation ``frame_skip``
+        steps. Returns the root's x before, the slots' state rows after (velocities clipped; a
+        failed slot keeps its last good state), which slots failed, and which of them went
+        unstable on this step (the step raised, MuJoCo warned, or the state is not finite)."""
         x0 = self._state[sl, self._q0]  # a copy; replaced by the simulated x where there is one
         prev = self._state[sl]
-        bad = self._failed[sl].copy()
+        design_failed = self._failed[sl]
+        bad = design_failed.copy()
         fs = self.frame_skip
         step = mujoco.mj_step
         nonzero = np.count_nonzero
@@ -580,45 +650,32 @@ class RobotEnv(ControlEnv):
             if nonzero(warn):
                 bad[j] = True
         st = self._state[sl]
-        unstable = ~np.isfinite(st).all(axis=1) & ~self._failed[sl]
-        unstable |= bad & ~self._failed[sl]
-        failed = unstable | self._failed[sl]
+        unstable = (~np.isfinite(st).all(axis=1) | bad) & ~design_failed
+        failed = unstable | design_failed
         if failed.any():
             st[failed] = prev[failed]  # the observation after a failed step is the last good one
         v = slice(self._v0, None)
-        np.clip(st[:, v], -s.obs_velocity_clip, s.obs_velocity_clip, out=st[:, v])
+        clip = self.spec.obs_velocity_clip
+        np.clip(st[:, v], -clip, clip, out=st[:, v])
         self._state[sl] = st
+        return x0, st, failed, unstable
 
-        q = st[:, self._q0 :]
+    def _reward_terms(self, sl: np.ndarray, a: np.ndarray, x_before: np.ndarray, x_after: np.ndarray,
+                      failed: np.ndarray) -> dict[str, np.ndarray]:
+        """The reward terms of a step, in the order they are summed (see the module docstring);
+        a failed step earns only ``failure``."""
         ok = ~failed
-        forward = np.where(ok, (q[:, 0] - x0) / self.control_dt, 0.0)
-        alive = np.where(ok, s.alive_bonus, 0.0)
-        if s.ctrl_cost:
-            sq = np.where(self._act[sl], a * a, 0.0).sum(axis=1) / self._n_act[sl]
-            ctrl_term = np.where(ok, -s.ctrl_cost * sq, 0.0)
-        else:
-            ctrl_term = np.zeros(b)
-        fail_term = np.where(failed, self.failure_penalty, 0.0)
-        reward = forward + alive + ctrl_term + fail_term
-
-        terminated = failed | ~self.kinematics.healthy(q)
-        self._steps[sl] += 1
-        truncated = (self._steps[sl] >= self.max_episode_steps) & ~terminated
-        self._running[sl] = ~(terminated | truncated)
-        return StepResult(
-            reward=reward,
-            terminated=terminated,
-            truncated=truncated,
-            info={
-                "reward_forward": forward,
-                "reward_alive": alive,
-                "reward_ctrl": ctrl_term,
-                "reward_failure": fail_term,
-                "design_failed": self._failed[sl].astype(np.float64),
-                "unstable": unstable.astype(np.float64),
-                "x_position": q[:, 0].copy(),
-            },
-        )
+        velocity = (x_after - x_before) / self.control_dt
+        terms = {
+            "forward": np.where(ok, self.forward_weight * velocity, 0.0),
+            "alive": np.where(ok, self.alive_bonus, 0.0),
+            "ctrl": np.zeros(sl.size),
+            "failure": np.where(failed, self.failure_penalty, 0.0),
+        }
+        if self.ctrl_cost:
+            mean_sq = np.where(self._act[sl], a * a, 0.0).sum(axis=1) / self._n_act[sl]
+            terms["ctrl"] = np.where(ok, -self.ctrl_cost * mean_sq, 0.0)
+        return terms
 
     # -- inspection ------------------------------------------------------------------------------------
     def slot_data(self, slot: int) -> tuple[mujoco.MjModel, mujoco.MjData] | None:

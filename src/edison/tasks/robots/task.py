@@ -42,9 +42,12 @@ from edison.tasks.robots.env import (
     DEPTH_FEATURES,
     N_ATTRS,
     RobotEnv,
+    finite_number,
     frame_view,
     graph_observation,
+    integer_at_least,
     raise_until_free,
+    reward_weights,
     robot_model_xml,
     sim_width,
 )
@@ -64,12 +67,6 @@ RENDER_MODES = ("auto", "mujoco", "lines")
 _gl_state = {"broken": ""}  # set once MuJoCo rendering failed in this process
 
 
-def _count(name: str, value: Any, lo: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
-        raise ValueError(f"{name} must be an integer >= {lo}; got {value!r}")
-    return int(value)
-
-
 class RobotTask(DesignTask):
     """One robot design task (``spec``: ``"swimmer"``, ``"locomotion2d"``, ``"locomotion3d"`` or
     ``"gapcrosser"``).
@@ -82,6 +79,13 @@ class RobotTask(DesignTask):
     (``False``, the reference's rule: the skeleton policy's categorical is not masked, it may
     choose a move a body may not make, and that move is a no-op; ``True``: forbidden moves are
     masked out of the categorical, so they are never drawn).
+
+    The weights of the control reward's terms (:mod:`edison.tasks.robots.env`: the reward is
+    ``forward + alive + ctrl + failure``): ``forward_weight`` (1: the reward is the root's forward
+    velocity), ``alive_bonus`` (paid on every step that did not fail; ``None``: the spec's, 1 for
+    2D Locomotion, 0.1 for Gap Crosser, 0 otherwise) and ``ctrl_cost`` (the ``ctrl`` term is
+    ``-ctrl_cost * mean(ctrl ** 2)``; ``None``: the spec's, 1e-4 for Swimmer and 3D Locomotion,
+    0 otherwise).
     """
 
     def __init__(
@@ -93,21 +97,22 @@ class RobotTask(DesignTask):
         failure_penalty: float = 0.0,
         render: str = "auto",
         mask_skeleton: bool = False,
+        forward_weight: float = 1.0,
+        alive_bonus: float | None = None,
+        ctrl_cost: float | None = None,
     ):
         self.spec = s = get_spec(spec)
         self.name = s.name
-        self.skeleton_steps = _count("skeleton_steps", skeleton_steps, 0)
-        self.attribute_steps = _count(
+        self.skeleton_steps = integer_at_least("skeleton_steps", skeleton_steps, 0)
+        self.attribute_steps = integer_at_least(
             "attribute_steps", s.attribute_steps if attribute_steps is None else attribute_steps, 0
         )
         self.design_steps = self.skeleton_steps + self.attribute_steps
-        self.max_episode_steps = _count("max_episode_steps", max_episode_steps, 1)
-        try:
-            self.failure_penalty = float(failure_penalty)
-        except (TypeError, ValueError):
-            raise ValueError(f"failure_penalty must be a number; got {failure_penalty!r}") from None
-        if not math.isfinite(self.failure_penalty):
-            raise ValueError(f"failure_penalty must be finite; got {failure_penalty}")
+        self.max_episode_steps = integer_at_least("max_episode_steps", max_episode_steps, 1)
+        self.failure_penalty = finite_number("failure_penalty", failure_penalty)
+        self.forward_weight, self.alive_bonus, self.ctrl_cost = reward_weights(
+            s, forward_weight, alive_bonus, ctrl_cost
+        )
         if render not in RENDER_MODES:
             raise ValueError(f"render must be one of {', '.join(RENDER_MODES)}; got {render!r}")
         self.render = render
@@ -199,7 +204,8 @@ class RobotTask(DesignTask):
     def make_control_env(self, num_envs: int, suite: str = "train") -> RobotEnv:
         if suite not in ("train", *self.eval_suites()):
             raise ValueError(f"unknown suite {suite!r} for {self.name}; choose 'train' or one of {self.eval_suites()}")
-        return RobotEnv(self.spec, num_envs, self.max_episode_steps, self.failure_penalty)
+        return RobotEnv(self.spec, num_envs, self.max_episode_steps, self.failure_penalty,
+                        forward_weight=self.forward_weight, alive_bonus=self.alive_bonus, ctrl_cost=self.ctrl_cost)
 
     def eval_suites(self) -> list[str]:
         return ["eval"]
