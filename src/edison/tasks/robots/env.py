@@ -126,9 +126,11 @@ __all__ = [
     "frame_view",
     "graph_observation",
     "raise_until_free",
+    "reward_weights",
     "robot_model_xml",
     "sim_width",
     "start_pose",
+    "total_reward",
 ]
 
 DEPTH_FEATURES = 4

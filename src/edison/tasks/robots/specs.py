@@ -7,7 +7,9 @@ Conventions used by the rest of :mod:`edison.tasks.robots`:
 
 * ``plane`` is ``"xz"`` (2D Locomotion, Gap Crosser: gravity in the plane, hinges about y),
   ``"xy"`` (Swimmer: horizontal plane in a fluid, hinges about z) or ``"3d"`` (3D Locomotion:
-  free root, bones in the horizontal xy plane, horizontal hinge axes).
+  free root, bones in the horizontal xy plane, horizontal hinge axes); what each plane decides
+  (root joints, observed coordinates, healthy test, camera) is its
+  :func:`~edison.tasks.robots.kinematics.kinematics`.
 * Bounds are closed intervals ``(lower, upper)``; the bone-offset bound applies to each of the
   two in-plane components.
 * Body depth: the root has depth 0. ``max_depth`` (4) is the size of the depth one-hot, so
@@ -20,7 +22,8 @@ Conventions used by the rest of :mod:`edison.tasks.robots`:
   by the time limit ``max_episode_steps``.
 * Forward reward: the signed ``(x_after - x_before) / control_dt`` (the paper writes
   ``|x_{t+1} - x_t|``; read as the usual signed progress, which is what the reference computes),
-  plus ``alive_bonus`` per step, minus ``ctrl_cost * mean(ctrl**2)``.
+  plus ``alive_bonus`` per step, minus ``ctrl_cost * mean(ctrl**2)``; these two are the defaults
+  of the task arguments of the same names (:class:`~edison.tasks.robots.task.RobotTask`).
 """
 
 from __future__ import annotations
