@@ -219,7 +219,8 @@ def test_reward_terms_are_summed_in_order(name):
     from edison.tasks.robots.env import total_reward
 
     task = RobotTask(name, max_episode_steps=25, failure_penalty=-2.0)
-    for res, _ in run_steps(task, [task.null_design(), grown(name, 6), rb.seed_robot("swimmer" if name != "swimmer" else "locomotion2d")]):
+    stranger = rb.seed_robot("swimmer" if name != "swimmer" else "locomotion2d")  # fails: another task's
+    for res, _ in run_steps(task, [task.null_design(), grown(name, 6), stranger]):
         assert list(res.info)[: len(TERMS)] == list(TERMS)
         terms = {k: res.info[k] for k in TERMS}
         np.testing.assert_array_equal(res.reward, total_reward(terms))

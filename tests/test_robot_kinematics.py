@@ -16,7 +16,8 @@ from edison.tasks.robots.kinematics import FreeRoot, HorizontalPlane, VerticalPl
 from edison.tasks.robots.specs import SPECS, SWIMMER
 
 NAMES = ["swimmer", "locomotion2d", "locomotion3d", "gapcrosser"]
-KIND = {"swimmer": HorizontalPlane, "locomotion2d": VerticalPlane, "locomotion3d": FreeRoot, "gapcrosser": VerticalPlane}
+KIND = {"swimmer": HorizontalPlane, "locomotion2d": VerticalPlane, "locomotion3d": FreeRoot,
+        "gapcrosser": VerticalPlane}
 ROOT_JOINTS = {
     "swimmer": ["root_x", "root_y", "root_rot"],
     "locomotion2d": ["root_x", "root_z", "root_rot"],
@@ -60,7 +61,8 @@ def test_root_joints_come_first_and_are_world_coordinates(name):
     model = model_of(robot)
     assert [j.name for j in kin.root_joints] == ROOT_JOINTS[name]
     assert [model.joint(k).name for k in range(len(kin.root_joints))] == ROOT_JOINTS[name]
-    assert model.jnt_qposadr[len(kin.root_joints)] == kin.root_nq and model.jnt_dofadr[len(kin.root_joints)] == kin.root_nv
+    first_hinge = len(kin.root_joints)
+    assert model.jnt_qposadr[first_hinge] == kin.root_nq and model.jnt_dofadr[first_hinge] == kin.root_nv
     assert model.nq == kin.root_nq + robot.n_bodies - 1 and model.nv == kin.root_nv + robot.n_bodies - 1
     data = mujoco.MjData(model)
     rng = np.random.default_rng(0)

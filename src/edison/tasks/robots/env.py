@@ -45,7 +45,7 @@ then its reward terms are computed and added in this order (:func:`total_reward`
 episode-end test runs. The weights are arguments of the env (and of the task):
 
 ``reward_forward``  ``forward_weight * (x_after - x_before) / control_dt`` of the root's x
-                    (``qpos[0]``); ``forward_weight`` 1;
+                    (``qpos[0]``; default ``forward_weight`` 1);
 ``reward_alive``    ``alive_bonus`` on every simulated step, the episode's last included
                     (default ``spec.alive_bonus``);
 ``reward_ctrl``     ``-ctrl_cost * mean(ctrl ** 2)`` over the motors (clipped commands; default
