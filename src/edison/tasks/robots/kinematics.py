@@ -11,11 +11,11 @@ A :class:`~edison.tasks.robots.specs.RobotSpec` names its plane (``spec.plane``)
 * ``"3d"`` (:class:`FreeRoot`, 3D Locomotion): a free root (position and unit quaternion),
   bones in the root's horizontal plane ``(a, b, 0)``.
 
-Each owns the root's joints (their MJCF description and their share of ``qpos`` / ``qvel``), the
-simulation features of the control observation (which ``qpos`` / ``qvel`` entries, in which
+Each owns the root's joints (their MJCF description and their share of ``qpos`` / ``qvel``),
+the simulation features of the control observation (which ``qpos`` / ``qvel`` entries, in which
 columns, and their bounds), how the root is placed at the start of an episode, the healthy test
-of the episode's end, and the camera's plane-dependent placement. The numbers of the tests (heights,
-angles) are the spec's; the kinematics only says which coordinates they apply to.
+of the episode's end, and the camera's plane-dependent placement. The numbers of the tests
+(heights, angles) are the spec's; the kinematics only says which coordinates they apply to.
 """
 
 from __future__ import annotations
