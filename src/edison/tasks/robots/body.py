@@ -68,6 +68,7 @@ from typing import Any, Hashable
 import numpy as np
 
 from edison.core.task import DesignError
+from edison.tasks.robots.kinematics import kinematics
 from edison.tasks.robots.specs import SPECS, RobotSpec, get_spec
 
 __all__ = [
@@ -83,6 +84,7 @@ __all__ = [
     "RADIUS",
     "REMOVE",
     "SKELETON_ACTIONS",
+    "STAGES",
     "Body",
     "Robot",
     "apply_attributes",
@@ -116,6 +118,10 @@ N_ATTRS = len(ATTR_NAMES)
 
 NOOP, ADD, REMOVE = 0, 1, 2
 SKELETON_ACTIONS = ("no-op", "add child", "remove")
+
+#: The policy stages of a robot trajectory, in the order of the observations' stage one-hot
+#: (the graph policy's contract: :mod:`edison.models.gnn` reads them from here).
+STAGES = ("skeleton", "attribute", "control")
 
 #: Bones shorter than this get a sphere of the body's radius instead of a capsule (MuJoCo
 #: rejects capsules whose end points nearly coincide).
@@ -466,8 +472,8 @@ def bone_vectors(robot: Robot, spec: RobotSpec | None = None) -> np.ndarray:
     s = robot.spec if spec is None else spec
     vals = attribute_values(robot, s)
     bones = np.zeros((robot.n_bodies, 3), dtype=np.float64)
-    second = 2 if s.plane == "xz" else 1
-    bones[:, 0] = vals[:, OFFSET_A]
+    first, second = kinematics(s).offset_axes
+    bones[:, first] = vals[:, OFFSET_A]
     bones[:, second] = vals[:, OFFSET_B]
     return np.nan_to_num(bones, nan=0.0)  # an inert root offset is a zero-length bone
 

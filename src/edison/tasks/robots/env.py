@@ -14,7 +14,8 @@ Observations (batch first, ``N = structural_max_bodies(spec)``, padding rows are
 ``nodes``      float32 ``[B, N, 4 + S + 5]``: depth one-hot (4), ``S`` simulation features, the
                5 stored design values (:func:`~edison.tasks.robots.body.attribute_obs`).
                ``S`` (:func:`sim_width`) and the features, velocities clipped to
-               ``+/- spec.obs_velocity_clip``:
+               ``+/- spec.obs_velocity_clip``, as the task's
+               :mod:`~edison.tasks.robots.kinematics` lays them out:
 
                * ``"xz"``: root ``[angle, height, angular velocity, vz, vx]``,
                  others ``[q, 0, qdot, 0, 0]``; Gap Crosser leads every body's features with
@@ -39,27 +40,35 @@ Actuator ``k`` of the model drives body ``k + 1``.
 
 Rewards (named in ``info``; the ``reward_*`` terms sum to the reward exactly)
 ------------------------------------------------------------------------------
-``reward_forward``  ``(x_after - x_before) / control_dt`` of the root's x (``qpos[0]``);
-``reward_alive``    ``spec.alive_bonus`` on every simulated step, the episode's last included;
-``reward_ctrl``     ``-spec.ctrl_cost * mean(ctrl ** 2)`` over the motors (clipped commands);
+A step is simulated (the commands applied, ``frame_skip`` MuJoCo steps, failures detected),
+then its reward terms are computed and added in this order (:func:`total_reward`), then the
+episode-end test runs. The weights are arguments of the env (and of the task):
+
+``reward_forward``  ``forward_weight * (x_after - x_before) / control_dt`` of the root's x
+                    (``qpos[0]``; default ``forward_weight`` 1);
+``reward_alive``    ``alive_bonus`` on every simulated step, the episode's last included
+                    (default ``spec.alive_bonus``);
+``reward_ctrl``     ``-ctrl_cost * mean(ctrl ** 2)`` over the motors (clipped commands; default
+                    ``spec.ctrl_cost``);
 ``reward_failure``  ``failure_penalty`` on a step that failed (then the other terms are 0).
 
 Episode end
 -----------
-``terminated`` when the spec's tests fail after the step (planar: ``min_height < root height <
-max_height`` and ``|root hinge angle| < max_root_angle_deg``; 3D: the height test and ``tilt <
-max_tilt_deg`` with tilt the angle between the root's z axis and the world's; Swimmer: none), or
-when the step failed: the design did not build (``info["design_failed"] = 1``, on the first step
-of the episode) or the simulation went unstable (non-finite ``qpos``/``qvel``, any MuJoCo warning
-during the step, e.g. bad ``qacc``; ``info["unstable"] = 1``). A failed step never raises; its
-reward is ``failure_penalty``. ``truncated`` when ``max_episode_steps`` steps ran and the episode
-did not terminate on that step.
+``terminated`` when the spec's tests fail after the step (the kinematics' ``healthy``; planar:
+``min_height < root height < max_height`` and ``|root hinge angle| < max_root_angle_deg``; 3D:
+the height test and ``tilt < max_tilt_deg`` with tilt the angle between the root's z axis and
+the world's; Swimmer: none), or when the step failed: the design did not build
+(``info["design_failed"] = 1``, on the first step of the episode) or the simulation went
+unstable (non-finite ``qpos``/``qvel``, any MuJoCo warning during the step, e.g. bad ``qacc``;
+``info["unstable"] = 1``). A failed step never raises; its reward is ``failure_penalty``.
+``truncated`` when ``max_episode_steps`` steps ran and the episode did not terminate on that
+step.
 
 Reset
 -----
-``qpos = qpos0 + U(-r, r)``, ``qvel = U(-r, r)`` with ``r = spec.reset_noise`` from
-``numpy.random.default_rng(seed)``; 3D: the root height is then set to ``spec.reset_root_z`` and
-the root quaternion renormalised. Where the spec sets ``reset_raise_until_free`` (Gap Crosser),
+:func:`start_pose`: ``qpos = qpos0 + U(-r, r)``, ``qvel = U(-r, r)`` with ``r = spec.reset_noise``
+from ``numpy.random.default_rng(seed)``; 3D: the root height is then set to ``spec.reset_root_z``
+and the root quaternion renormalised. Where the spec sets ``reset_raise_until_free`` (Gap Crosser),
 the robot is then raised in steps of ``spec.reset_raise_step`` until no robot geom touches a
 ground geom (a geom of the world body; contacts within the margin count); robot geoms touching
 each other do not stop the raise, and robots are only raised, never lowered. Every other task
@@ -87,9 +96,9 @@ import mujoco
 import numpy as np
 
 from edison.core.task import ControlEnv, StepResult
-from edison.models.gnn import STAGES  # the stage one-hot's order is the graph policy's contract
 from edison.tasks.robots import mjcf
 from edison.tasks.robots.body import (
+    STAGES,
     Robot,
     attribute_mask,
     body_slots,
@@ -97,6 +106,7 @@ from edison.tasks.robots.body import (
     skeleton_mask,
     structural_max_bodies,
 )
+from edison.tasks.robots.kinematics import kinematics
 from edison.tasks.robots.specs import RobotSpec, get_spec
 
 _log = logging.getLogger("edison.robots")
@@ -116,8 +126,11 @@ __all__ = [
     "frame_view",
     "graph_observation",
     "raise_until_free",
+    "reward_weights",
     "robot_model_xml",
     "sim_width",
+    "start_pose",
+    "total_reward",
 ]
 
 DEPTH_FEATURES = 4
@@ -128,17 +141,47 @@ _MAX_RAISES = 400  # 20 m at 0.05 m per raise: far beyond any valid robot's reac
 
 def sim_width(spec: RobotSpec | str) -> int:
     """``S``: the number of simulation features per node of the task's control observations."""
-    s = get_spec(spec)
-    if s.plane == "xz":
-        return 5 + (1 if s.phase_period is not None else 0)
-    if s.plane == "xy":
-        return 4
-    return 13
+    return kinematics(spec).sim_width
 
 
-def _root_coords(spec: RobotSpec) -> tuple[int, int]:
-    """``(nq, nv)`` of the root joints."""
-    return (7, 6) if spec.plane == "3d" else (3, 3)
+def integer_at_least(name: str, value: Any, lo: int) -> int:
+    """``value`` as an ``int``; ``ValueError`` naming ``name`` unless it is an integer (not a
+    bool) ``>= lo``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
+        raise ValueError(f"{name} must be an integer >= {lo}; got {value!r}")
+    return int(value)
+
+
+def finite_number(name: str, value: Any) -> float:
+    """``float(value)``; ``ValueError`` naming ``name`` unless it is a finite number."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number; got {value!r}") from None
+    if not math.isfinite(out):
+        raise ValueError(f"{name} must be finite; got {value}")
+    return out
+
+
+def reward_weights(spec: RobotSpec, forward_weight: Any = 1.0, alive_bonus: Any = None,
+                   ctrl_cost: Any = None) -> tuple[float, float, float]:
+    """``(forward_weight, alive_bonus, ctrl_cost)`` checked finite, ``None`` standing for the
+    spec's ``alive_bonus`` / ``ctrl_cost``."""
+    return (
+        finite_number("forward_weight", forward_weight),
+        finite_number("alive_bonus", spec.alive_bonus if alive_bonus is None else alive_bonus),
+        finite_number("ctrl_cost", spec.ctrl_cost if ctrl_cost is None else ctrl_cost),
+    )
+
+
+def total_reward(terms: dict[str, np.ndarray]) -> np.ndarray:
+    """The reward terms added in their order: ``((t0 + t1) + t2) + ...``, so the reward is the
+    same float, bit for bit, as any sum of the same terms in the same order."""
+    values = list(terms.values())
+    total = values[0].copy()
+    for term in values[1:]:
+        total += term
+    return total
 
 
 # -- design-side graph arrays -----------------------------------------------------------------------
@@ -183,7 +226,7 @@ def graph_observation(robots: Sequence[Robot], max_nodes: int, stage: str,
     mask = np.zeros((b, max_nodes), dtype=bool)
     parent = np.full((b, max_nodes), -1, dtype=np.int64)
     slot = np.zeros((b, max_nodes), dtype=np.int64)
-    stage_oh = np.zeros((b, 3), dtype=np.float32)
+    stage_oh = np.zeros((b, len(STAGES)), dtype=np.float32)
     stage_oh[:, STAGES.index(stage)] = 1.0
     obs = {"nodes": nodes, "node_mask": mask, "parent": parent, "slot": slot, "stage": stage_oh}
     if stage == "skeleton":
@@ -239,10 +282,31 @@ def raise_until_free(model: mujoco.MjModel, data: mujoco.MjData, z_index: int, s
     return k
 
 
+def start_pose(model: mujoco.MjModel, data: mujoco.MjData, spec: RobotSpec,
+               rng: np.random.Generator | None = None) -> None:
+    """Put ``data`` in the pose an episode starts from, after ``mj_forward``: ``qpos0`` and zero
+    velocities, plus the reset noise ``U(-r, r)`` on both (``r = spec.reset_noise``, drawn from
+    ``rng``: qpos first; none without ``rng``); the root placed by the task's kinematics (3D: at
+    ``spec.reset_root_z``, quaternion renormalised); then, where ``spec.reset_raise_until_free``,
+    raised until it no longer touches the ground (:func:`raise_until_free`)."""
+    mujoco.mj_resetData(model, data)
+    kin = kinematics(spec)
+    if rng is None:
+        qpos, qvel = model.qpos0.copy(), np.zeros(model.nv)
+    else:
+        r = spec.reset_noise
+        qpos = model.qpos0 + rng.uniform(-r, r, size=model.nq)
+        qvel = rng.uniform(-r, r, size=model.nv)
+    kin.place_root(qpos)
+    data.qpos[:] = qpos
+    data.qvel[:] = qvel
+    if spec.reset_raise_until_free:
+        raise_until_free(model, data, kin.height_index, spec.reset_raise_step)
+    else:
+        mujoco.mj_forward(model, data)
+
+
 # -- pictures ---------------------------------------------------------------------------------------
-#: Free-camera angles of the pictures (degrees): from -y, slightly down for the planar tasks with
-#: gravity, from above for Swimmer, from higher up for 3D.
-VIEW_ANGLES = {"xz": (90.0, -15.0), "xy": (90.0, -89.0), "3d": (90.0, -30.0)}
 _VIEW_MARGIN = 1.12  # the framed box's half extents times this: a margin around the robot
 
 
@@ -257,7 +321,10 @@ def frame_view(
     animations, where limbs swing out) and a strip of the ground under the robot (the floor or the
     top of the terrain, 0.1 m of it); over the Gap Crosser terrain it is at least one gap period
     plus the widest gap long, so a whole gap is in every picture. The distance puts every corner
-    of the box inside the frame, with a margin."""
+    of the box inside the frame, with a margin. The angles are the kinematics' ``view_angles``:
+    from -y, slightly down for the planar tasks with gravity, from above for Swimmer, from higher
+    up for 3D."""
+    kin = kinematics(spec)
     robot = model.geom_bodyid != 0
     centre, radius = data.geom_xpos[robot], model.geom_rbound[robot]
     lo = (centre - radius[:, None]).min(axis=0)
@@ -266,10 +333,10 @@ def frame_view(
         root = data.xpos[1]
         r = float((np.linalg.norm(centre - root, axis=1) + radius).max())
         lo, hi = root - r, root + r
-        if spec.plane != "xy":  # nothing goes below the ground
+        if kin.grounded:  # nothing goes below the ground
             lo[2] = max(lo[2], (spec.terrain.top if spec.terrain is not None else 0.0) - 0.1)
-    azimuth, elevation = VIEW_ANGLES[spec.plane]
-    if spec.plane != "xy":
+    azimuth, elevation = kin.view_angles
+    if kin.grounded:
         ground = spec.terrain.top if spec.terrain is not None else 0.0
         lo[2] = min(lo[2], ground - 0.1)
     if spec.terrain is not None:
@@ -325,7 +392,8 @@ class RobotEnv(ControlEnv):
 
     Arguments: ``spec`` (a :class:`RobotSpec` or its name), ``num_envs``, ``max_episode_steps``
     (the time limit), ``failure_penalty`` (the reward of a failed step), ``cache_size`` (compiled
-    designs kept).
+    designs kept), and the weights of the reward terms (see the module docstring):
+    ``forward_weight`` (1), ``alive_bonus`` and ``ctrl_cost`` (``None``: the spec's).
     """
 
     def __init__(
@@ -335,34 +403,32 @@ class RobotEnv(ControlEnv):
         max_episode_steps: int = 1000,
         failure_penalty: float = 0.0,
         cache_size: int = 256,
+        *,
+        forward_weight: float = 1.0,
+        alive_bonus: float | None = None,
+        ctrl_cost: float | None = None,
     ):
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1; got {num_envs!r}")
-        if (
-            isinstance(max_episode_steps, bool)
-            or not isinstance(max_episode_steps, (int, np.integer))
-            or max_episode_steps < 1
-        ):
-            raise ValueError(f"max_episode_steps must be an integer >= 1; got {max_episode_steps!r}")
-        failure_penalty = float(failure_penalty)
-        if not math.isfinite(failure_penalty):
-            raise ValueError(f"failure_penalty must be finite; got {failure_penalty}")
-        if isinstance(cache_size, bool) or not isinstance(cache_size, (int, np.integer)) or cache_size < 0:
-            raise ValueError(f"cache_size must be an integer >= 0; got {cache_size!r}")
+        integer_at_least("num_envs", num_envs, 1)
+        integer_at_least("max_episode_steps", max_episode_steps, 1)
+        failure_penalty = finite_number("failure_penalty", failure_penalty)
+        integer_at_least("cache_size", cache_size, 0)
         _route_mujoco_warnings()
         self.spec = s = get_spec(spec)
+        self.kinematics = kin = kinematics(s)
         self.num_envs = ne = int(num_envs)
         self.max_episode_steps = int(max_episode_steps)
         self.failure_penalty = failure_penalty
+        self.forward_weight, self.alive_bonus, self.ctrl_cost = reward_weights(
+            s, forward_weight, alive_bonus, ctrl_cost
+        )
         self.cache_size = int(cache_size)
         self.max_nodes = N = structural_max_bodies(s)
-        self.sim_width = S = sim_width(s)
+        self.sim_width = S = kin.sim_width
         self.node_dim = DEPTH_FEATURES + S + N_ATTRS
         self.frame_skip = int(s.frame_skip)
         self.control_dt = float(s.control_dt)
-        rq, rv = _root_coords(s)
-        self._nq_max = rq + N - 1
-        self._nv_max = rv + N - 1
+        self._nq_max = kin.root_nq + N - 1
+        self._nv_max = kin.root_nv + N - 1
         self._q0 = 1  # state row: [0, qpos (padded), clipped qvel (padded)]
         self._v0 = 1 + self._nq_max
         self._state = np.zeros((ne, 1 + self._nq_max + self._nv_max), dtype=np.float64)
@@ -423,27 +489,14 @@ class RobotEnv(ControlEnv):
         except Exception as err:  # any build error fails the design, never the caller
             return _Compiled(design, None, f"{type(err).__name__}: {err}", n, 0, 0, 0, nodes, g.mask,
                              g.parent, g.slot, act, gather)
-        q, v = self._q0, self._v0
-        if s.plane == "xz":
-            o = 1 if s.phase_period is not None else 0  # column 0: the phase, filled in observe
-            gather[0, o : o + 5] = (q + 2, q + 1, v + 2, v + 1, v + 0)
-            gather[1:n, o] = q + qadr
-            gather[1:n, o + 2] = v + vadr
-        elif s.plane == "xy":
-            gather[0] = (q + 2, v + 0, v + 1, v + 2)
-            gather[1:n, 0] = q + qadr
-            gather[1:n, 1] = v + vadr
-        else:
-            gather[0, :11] = [q + 2, q + 3, q + 4, q + 5, q + 6] + [v + k for k in range(6)]
-            gather[1:n, 11] = q + qadr
-            gather[1:n, 12] = v + vadr
+        self.kinematics.fill_gather(gather, self._q0, self._v0, qadr, vadr, n)
         return _Compiled(design, model, "", n, model.nu, model.nq, model.nv, nodes, g.mask, g.parent,
                          g.slot, act, gather)
 
     def _check_layout(self, model: mujoco.MjModel, n: int) -> tuple[np.ndarray, np.ndarray]:
         """qpos / qvel addresses of the hinges of bodies ``1..n-1``; checks the layout the env
         relies on (root coordinates first, actuator ``k`` on body ``k + 1``)."""
-        rq, rv = _root_coords(self.spec)
+        rq, rv = self.kinematics.root_nq, self.kinematics.root_nv
         if model.nbody != n + 1 or model.nu != n - 1:
             raise ValueError(f"model has {model.nbody - 1} bodies and {model.nu} motors for a {n}-body robot")
         jnt = model.body_jntadr[2 : n + 1]
@@ -497,7 +550,9 @@ class RobotEnv(ControlEnv):
         model = c.model
         data = old[1] if old is not None and old[0] is model else mujoco.MjData(model)
         try:
-            self._initial_state(model, data, np.random.default_rng(seed))
+            start_pose(model, data, self.spec, np.random.default_rng(seed))
+            if data.warning.number.any() or not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+                raise RuntimeError("the initial state is unstable")
         except Exception as err:  # a design that cannot even be placed fails like a build error
             self._failed[slot] = True
             self._errors[slot] = f"reset: {type(err).__name__}: {err}"
@@ -510,25 +565,6 @@ class RobotEnv(ControlEnv):
         np.clip(data.qvel, -self.spec.obs_velocity_clip, self.spec.obs_velocity_clip, out=vrow)
         self._sim[slot] = (model, data, data.ctrl, data.qpos, data.qvel, qrow, vrow, data.warning.number, c.n)
 
-    def _initial_state(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
-        s = self.spec
-        mujoco.mj_resetData(model, data)
-        r = s.reset_noise
-        qpos = model.qpos0 + rng.uniform(-r, r, size=model.nq)
-        qvel = rng.uniform(-r, r, size=model.nv)
-        if s.plane == "3d":
-            if s.reset_root_z is not None:
-                qpos[2] = s.reset_root_z
-            qpos[3:7] /= np.linalg.norm(qpos[3:7])
-        data.qpos[:] = qpos
-        data.qvel[:] = qvel
-        if s.reset_raise_until_free:
-            raise_until_free(model, data, 1, s.reset_raise_step)
-        else:
-            mujoco.mj_forward(model, data)
-        if data.warning.number.any() or not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
-            raise RuntimeError("the initial state is unstable")
-
     def observe(self, slots: Any) -> dict[str, np.ndarray]:
         sl = self._as_slots(slots)
         b = sl.size
@@ -538,8 +574,8 @@ class RobotEnv(ControlEnv):
         if self.spec.phase_period is not None:
             phase = np.fmod(self._state[sl, self._q0] / self.spec.phase_period, 1.0)
             nodes[:, :, DEPTH_FEATURES] = np.where(self._mask[sl], phase[:, None], 0.0)
-        stage = np.zeros((b, 3), dtype=np.float32)
-        stage[:, 2] = 1.0  # control
+        stage = np.zeros((b, len(STAGES)), dtype=np.float32)
+        stage[:, STAGES.index("control")] = 1.0
         return {
             "nodes": nodes,
             "node_mask": self._mask[sl],
@@ -563,15 +599,38 @@ class RobotEnv(ControlEnv):
 
     def step(self, slots: Any, actions: Any) -> StepResult:
         sl = self._as_slots(slots)
-        b = sl.size
-        a = self._actions(actions, b)
+        a = self._actions(actions, sl.size)
         if not self._running[sl].all():
             bad = sl[~self._running[sl]].tolist()
             raise ValueError(f"slots {bad} have no running episode (reset them first)")
-        s = self.spec
+        x_before, st, failed, unstable = self._simulate(sl, a)
+        q = st[:, self._q0 :]
+        terms = self._reward_terms(sl, a, x_before, q[:, 0], failed)
+        terminated = failed | ~self.kinematics.healthy(q)
+        self._steps[sl] += 1
+        truncated = (self._steps[sl] >= self.max_episode_steps) & ~terminated
+        self._running[sl] = ~(terminated | truncated)
+        return StepResult(
+            reward=total_reward(terms),
+            terminated=terminated,
+            truncated=truncated,
+            info={
+                **{f"reward_{name}": term for name, term in terms.items()},
+                "design_failed": self._failed[sl].astype(np.float64),
+                "unstable": unstable.astype(np.float64),
+                "x_position": q[:, 0].copy(),
+            },
+        )
+
+    def _simulate(self, sl: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Apply the commands ``a`` of slots ``sl`` and advance each simulation ``frame_skip``
+        steps. Returns the root's x before, the slots' state rows after (velocities clipped; a
+        failed slot keeps its last good state), which slots failed, and which of them went
+        unstable on this step (the step raised, MuJoCo warned, or the state is not finite)."""
         x0 = self._state[sl, self._q0]  # a copy; replaced by the simulated x where there is one
         prev = self._state[sl]
-        bad = self._failed[sl].copy()
+        design_failed = self._failed[sl]
+        bad = design_failed.copy()
         fs = self.frame_skip
         step = mujoco.mj_step
         nonzero = np.count_nonzero
@@ -593,63 +652,32 @@ class RobotEnv(ControlEnv):
             if nonzero(warn):
                 bad[j] = True
         st = self._state[sl]
-        unstable = ~np.isfinite(st).all(axis=1) & ~self._failed[sl]
-        unstable |= bad & ~self._failed[sl]
-        failed = unstable | self._failed[sl]
+        unstable = (~np.isfinite(st).all(axis=1) | bad) & ~design_failed
+        failed = unstable | design_failed
         if failed.any():
             st[failed] = prev[failed]  # the observation after a failed step is the last good one
         v = slice(self._v0, None)
-        np.clip(st[:, v], -s.obs_velocity_clip, s.obs_velocity_clip, out=st[:, v])
+        clip = self.spec.obs_velocity_clip
+        np.clip(st[:, v], -clip, clip, out=st[:, v])
         self._state[sl] = st
+        return x0, st, failed, unstable
 
-        q = st[:, self._q0 :]
+    def _reward_terms(self, sl: np.ndarray, a: np.ndarray, x_before: np.ndarray, x_after: np.ndarray,
+                      failed: np.ndarray) -> dict[str, np.ndarray]:
+        """The reward terms of a step, in the order they are summed (see the module docstring);
+        a failed step earns only ``failure``."""
         ok = ~failed
-        forward = np.where(ok, (q[:, 0] - x0) / self.control_dt, 0.0)
-        alive = np.where(ok, s.alive_bonus, 0.0)
-        if s.ctrl_cost:
-            sq = np.where(self._act[sl], a * a, 0.0).sum(axis=1) / self._n_act[sl]
-            ctrl_term = np.where(ok, -s.ctrl_cost * sq, 0.0)
-        else:
-            ctrl_term = np.zeros(b)
-        fail_term = np.where(failed, self.failure_penalty, 0.0)
-        reward = forward + alive + ctrl_term + fail_term
-
-        alive_ok = np.ones(b, dtype=bool)
-        if s.plane == "3d":
-            h = q[:, 2]
-            w, qx, qy, qz = q[:, 3], q[:, 4], q[:, 5], q[:, 6]
-            zz = (w * w + qz * qz - qx * qx - qy * qy) / np.maximum(w * w + qx * qx + qy * qy + qz * qz, 1e-12)
-            if s.max_tilt_deg is not None:
-                alive_ok &= zz > math.cos(math.radians(s.max_tilt_deg))
-        elif s.plane == "xz":
-            h = q[:, 1]
-            if s.max_root_angle_deg is not None:
-                alive_ok &= np.abs(q[:, 2]) < math.radians(s.max_root_angle_deg)
-        else:
-            h = None
-        if h is not None:
-            if s.min_height is not None:
-                alive_ok &= h > s.min_height
-            if s.max_height is not None:
-                alive_ok &= h < s.max_height
-        terminated = failed | ~alive_ok
-        self._steps[sl] += 1
-        truncated = (self._steps[sl] >= self.max_episode_steps) & ~terminated
-        self._running[sl] = ~(terminated | truncated)
-        return StepResult(
-            reward=reward,
-            terminated=terminated,
-            truncated=truncated,
-            info={
-                "reward_forward": forward,
-                "reward_alive": alive,
-                "reward_ctrl": ctrl_term,
-                "reward_failure": fail_term,
-                "design_failed": self._failed[sl].astype(np.float64),
-                "unstable": unstable.astype(np.float64),
-                "x_position": q[:, 0].copy(),
-            },
-        )
+        velocity = (x_after - x_before) / self.control_dt
+        terms = {
+            "forward": np.where(ok, self.forward_weight * velocity, 0.0),
+            "alive": np.where(ok, self.alive_bonus, 0.0),
+            "ctrl": np.zeros(sl.size),
+            "failure": np.where(failed, self.failure_penalty, 0.0),
+        }
+        if self.ctrl_cost:
+            mean_sq = np.where(self._act[sl], a * a, 0.0).sum(axis=1) / self._n_act[sl]
+            terms["ctrl"] = np.where(ok, -self.ctrl_cost * mean_sq, 0.0)
+        return terms
 
     # -- inspection ------------------------------------------------------------------------------------
     def slot_data(self, slot: int) -> tuple[mujoco.MjModel, mujoco.MjData] | None:
@@ -669,8 +697,7 @@ class RobotEnv(ControlEnv):
         if sim is None:
             return
         model, data = sim[0], sim[1]
-        # the root's x and y (the xz tasks: y 0): the root joints' qpos are world coordinates
-        root = np.array([data.qpos[0], 0.0 if self.spec.plane == "xz" else data.qpos[1], 0.0])
+        root = np.array([*self.kinematics.root_xy(data.qpos), 0.0])  # the xz tasks: y 0
         view = self._views[int(slot)]
         if view is None or view[0] != aspect:
             lookat, distance, az, el = frame_view(model, data, self.spec, aspect, reach=True)
