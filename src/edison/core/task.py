@@ -39,6 +39,16 @@ class DesignError(ValueError):
     """Raised by a task for a design (or design file) it cannot accept; the message says why."""
 
 
+class RenderError(RuntimeError):
+    """Raised by :meth:`ControlEnv.render` for a slot it cannot draw (its design has nothing to
+    show, say); the message says why. Other slots and later episodes may still be drawn."""
+
+
+class RenderUnavailable(RenderError):
+    """Raised by :meth:`ControlEnv.render` where nothing can be drawn in this process (no OpenGL,
+    say); the message says why and what to change. A caller should not ask again."""
+
+
 def check_int(name: str, value: Any, lo: int, hi: int, why: str = "") -> int:
     """``value`` as an int in ``[lo, hi]``, else ``ValueError`` naming ``name`` (for task
     arguments: integers only, not booleans or floats; ``why`` explains the bound)."""
@@ -81,6 +91,31 @@ class ControlEnv(ABC):
     @abstractmethod
     def step(self, slots: np.ndarray, actions: np.ndarray) -> StepResult:
         """Apply one action per slot in ``slots`` (``actions[i]`` goes to ``slots[i]``)."""
+
+    # -- pictures (optional) ------------------------------------------------------------------
+    #: ``(width, height)`` a caller would like :meth:`render`'s frames to have, or ``None`` for the
+    #: env's own size; ``edison show`` sets it from its ``size``. An env whose pictures have a size
+    #: of their own (a board drawn cell by cell, say) may ignore it.
+    render_size: tuple[int, int] | None = None
+
+    #: Whether :meth:`render` right after :meth:`reset` is a picture of the slot's design (a robot
+    #: in its start pose, say). ``edison show`` then draws its design pictures that way, at
+    #: :attr:`render_size`; otherwise with the task's :meth:`DesignTask.render_design`.
+    picture_at_reset: bool = False
+
+    def render(self, slot: int) -> np.ndarray:
+        """A picture of slot ``slot`` as it is now: ``uint8 [H, W, 3]``, the same size for every
+        frame of an episode. ``edison show`` calls it after every control step of the episode it
+        animates (one frame per step) and adds the step, the return so far and a progress bar.
+
+        Optional: the base raises ``NotImplementedError`` (no frames; ``edison show`` then writes
+        the design pictures only). Raise :class:`RenderError` for a slot that cannot be drawn and
+        :class:`RenderUnavailable` where nothing can be drawn in this process."""
+        cls = type(self)
+        raise NotImplementedError(
+            f"{cls.__module__}.{cls.__qualname__} has no frame renderer: a task's control env draws its frames "
+            f"with render(self, slot) -> uint8 [H, W, 3] (see 'Pictures and animations' in docs/tasks.md)"
+        )
 
 
 class Policy(Protocol):
