@@ -8,6 +8,8 @@ The generator design reaches a perfect match on every target; other designs may 
 
 Targets come in two seeded pools: pool 0 for training and pool 1, disjoint from pool 0, held out
 for evaluation.
+
+Frames (:meth:`PatternEnv.render`): the design's picture above the grid, built against the target.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Sequence
 import numpy as np
 
 from edison.core.task import ControlEnv, StepResult, check_int
-from edison.tasks.blocks import pieces
+from edison.tasks.blocks import draw, pieces
 from edison.tasks.blocks.design import (
     DESIGN_CELLS,
     N_BLOCKS,
@@ -153,6 +155,7 @@ class PatternEnv(ControlEnv):
         self.action_ok = np.zeros((n, self.n_actions), dtype=bool)
         self.footprint = np.zeros((n, self.n_actions, pieces.BLOCK_CELLS), dtype=np.int16)
         self.design_x = np.zeros((n, DESIGN_CELLS), dtype=np.float32)
+        self.designs: list[BlockDesign | None] = [None] * n  # per slot, for its frames
 
     def reset(self, slots, designs: Sequence[BlockDesign], seeds: Sequence[int]) -> None:
         s = as_slots(slots, self.num_envs)
@@ -170,6 +173,8 @@ class PatternEnv(ControlEnv):
         self.steps[s] = 0
         self.rate[s] = 0.0
         self.running[s] = True
+        for slot, d in zip(s.tolist(), ds):
+            self.designs[slot] = d
 
     def observe(self, slots) -> dict[str, np.ndarray]:
         s = as_slots(slots, self.num_envs)
@@ -210,6 +215,16 @@ class PatternEnv(ControlEnv):
             truncated=np.zeros(s.size, dtype=bool),
             info={"matching_rate": rate},
         )
+
+    def render(self, slot: int) -> np.ndarray:
+        """The slot's frame: the design's picture (the task's ``render_design``) above the grid,
+        target cells built green, target cells still missing pale, cells built outside the target red."""
+        i = int(as_slots([slot], self.num_envs)[0])
+        if self.designs[i] is None:
+            raise ValueError(f"slot {i} has no episode to draw (reset it first)")
+        s = self.size
+        return draw.pattern_frame(self.task.render_design(self.designs[i]), self.built[i].reshape(s, s),
+                                  self.target[i].reshape(s, s))
 
 
 class PatternTask(BlockDesignTask):

@@ -7,6 +7,9 @@ straight down from above the board. Each placed piece earns +1, full rows are cl
 that would stick out of the top ends the episode with ``topout_penalty``, and ``max_placements``
 placements end it by the time limit (so the best return is ``max_placements``).
 
+Frames (:meth:`TetrisEnv.render`): the design's picture above the board, the piece the last step
+placed in its block's colour.
+
 Design (the paper's design MDP, appendix E.2.1): by default the four blocks start empty and are
 built cell by cell, one square per block and design step, in 4 design steps; refining a buffered
 design moves cells of its finished blocks. The null design (empty blocks) cannot be played, so it
@@ -30,7 +33,7 @@ from typing import Sequence
 import numpy as np
 
 from edison.core.task import ControlEnv, StepResult, check_int
-from edison.tasks.blocks import pieces
+from edison.tasks.blocks import draw, pieces
 from edison.tasks.blocks.design import (
     DESIGN_CELLS,
     EMPTY,
@@ -90,6 +93,9 @@ class TetrisEnv(ControlEnv):
         self.piece_cells = np.zeros((n, N_BLOCKS, pieces.N_CELLS), dtype=np.float32)
         self.design_x = np.zeros((n, DESIGN_CELLS), dtype=np.float32)
         self._rows = np.arange(h)
+        self.designs: list[BlockDesign | None] = [None] * n  # per slot, for its frames
+        self._drawn_board = np.zeros((n, h, w), dtype=bool)  # the board of the slot's last frame (or reset)
+        self._drawn_placements = np.zeros(n, dtype=np.int64)  # and its placements then
 
     # -- ControlEnv ------------------------------------------------------------------------------
     def reset(self, slots, designs: Sequence[BlockDesign], seeds: Sequence[int]) -> None:
@@ -108,6 +114,10 @@ class TetrisEnv(ControlEnv):
         self.heights[s] = 0
         self.placements[s] = 0
         self.running[s] = True
+        for slot, d in zip(s.tolist(), ds):
+            self.designs[slot] = d
+        self._drawn_board[s] = False
+        self._drawn_placements[s] = 0
 
     def current_piece(self, slots) -> np.ndarray:
         """Index (into the design) of the piece each slot places next (the last one once ended)."""
@@ -188,6 +198,21 @@ class TetrisEnv(ControlEnv):
             truncated=truncated,
             info={"reward_alive": alive, "reward_topout": penalty, "lines_cleared": lines},
         )
+
+    def render(self, slot: int) -> np.ndarray:
+        """The slot's frame: the design's picture (the task's ``render_design``) above the board,
+        row 0 at the bottom; cells filled before the slot's previous frame (or its reset) grey, the
+        cells filled since in the colour of the block that was to be placed then: the piece the
+        last step placed, when called after every step."""
+        i = int(as_slots([slot], self.num_envs)[0])
+        if self.designs[i] is None:
+            raise ValueError(f"slot {i} has no episode to draw (reset it first)")
+        board = self.board[i].copy()
+        piece = self.seq[i, min(int(self._drawn_placements[i]), self.max_placements - 1)]
+        frame = draw.board_frame(self.task.render_design(self.designs[i]), board, self._drawn_board[i], piece)
+        self._drawn_board[i] = board
+        self._drawn_placements[i] = self.placements[i]
+        return frame
 
 
 class TetrisTask(BlockDesignTask):
