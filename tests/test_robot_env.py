@@ -13,7 +13,7 @@ from edison.config import resolve
 from edison.core.task import DesignError, task_stages
 from edison.tasks.robots import body as rb
 from edison.tasks.robots import mjcf
-from edison.tasks.robots import task as robot_task
+from edison.tasks.robots import render as robot_render
 from edison.tasks.robots.env import RobotEnv, sim_width
 from edison.tasks.robots.specs import SPECS
 from edison.tasks.robots.task import (
@@ -524,16 +524,16 @@ def test_render_fallback_draws_the_robot(name, monkeypatch):
         raise RuntimeError("no OpenGL here")
 
     monkeypatch.setattr(mujoco, "Renderer", no_gl)
-    monkeypatch.setitem(robot_task._gl_state, "broken", "")
+    monkeypatch.setitem(robot_render._gl, "error", "")
     task = RobotTask(name)
     for d in (task.null_design(), grown(name, 3)):
         img = task.render_design(d)
         assert img.dtype == np.uint8 and img.shape == (240, 320, 3)
-        body_px = (np.abs(img.astype(int) - robot_task._BACKGROUND).sum(axis=2) > 0) & (
-            (img != robot_task._GROUND).any(axis=2)
+        body_px = (np.abs(img.astype(int) - robot_render._BACKGROUND).sum(axis=2) > 0) & (
+            (img != robot_render._GROUND).any(axis=2)
         )
         assert body_px.sum() > 200
-    assert "no OpenGL" in robot_task._gl_state["broken"]
+    assert "no OpenGL" in robot_render.broken()
     np.testing.assert_array_equal(RobotTask(name, render="lines").render_design(task.null_design()),
                                   draw_robot(task.null_design()))
     with pytest.raises(RuntimeError):

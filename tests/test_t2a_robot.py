@@ -295,7 +295,8 @@ import numpy as np
 import mujoco
 from edison.tasks.robots import body as rb
 from edison.tasks.robots.env import RobotEnv, frame_view, raise_until_free, robot_model_xml
-from edison.tasks.robots.task import RENDER_HEIGHT, RENDER_WIDTH, RobotTask, _gl_state
+from edison.tasks.robots.render import RENDER_HEIGHT, RENDER_WIDTH, broken
+from edison.tasks.robots.task import RobotTask
 
 H, W = RENDER_HEIGHT, RENDER_WIDTH
 
@@ -381,7 +382,7 @@ for label, x in (("ground", 0.4), ("gap", 1.42), ("ground_after", 2.6)):
     points[label] = {"inside": bool(0 <= v < H and 0 <= u < W), "depth": float(depth[v, u]), "z": z,
                      "brightness": float(img[max(v - 1, 0) : v + 2, max(u - 1, 0) : u + 2].mean())}
 out["gap_scene"] = points
-out["gl"] = _gl_state["broken"]
+out["gl"] = broken()
 print(json.dumps(out))
 """
 
@@ -422,7 +423,7 @@ def test_pictures_frame_grown_robots_and_show_a_gap():
 
 
 def test_line_drawing_shows_the_gaps():
-    from edison.tasks.robots.task import _BACKGROUND, _GROUND, draw_robot
+    from edison.tasks.robots.render import _BACKGROUND, _GROUND, draw_robot
 
     img = draw_robot(rb.seed_robot("gapcrosser"))
     row = img[-1]  # the bottom row crosses ground and pits

@@ -23,10 +23,10 @@ reward terms (``reward_forward``, ``reward_alive``, ``reward_ctrl``, ``reward_fa
 sum to the reward) and ``design_failed``, ``unstable``, ``x_position``, all as floats. The
 episode is truncated after ``max_episode_steps`` actions.
 
-Rendering: ``render_mode="rgb_array"`` renders the task's tracking camera with
-``mujoco.Renderer``. Without a display, choose MuJoCo's offscreen backend before Python starts:
-``MUJOCO_GL=egl`` (GPU) or ``MUJOCO_GL=osmesa`` (software); where no backend works,
-``render()`` raises ``RuntimeError`` saying so.
+Rendering: ``render_mode="rgb_array"`` renders the model's tracking camera (``track``) with
+``mujoco.Renderer``, offscreen through EGL or OSMesa where there is no display (or the backend
+``MUJOCO_GL`` names; see :mod:`edison.tasks.robots.render`); where no backend works, ``render()``
+raises ``RuntimeError`` saying so.
 
 Registration: importing this module (or calling :func:`register_envs`) registers
 ``edison/Swimmer-v0``, ``edison/Locomotion2D-v0``, ``edison/Locomotion3D-v0`` and
@@ -40,7 +40,6 @@ not lengthen them past the environment's own limit (construct :class:`RobotDesig
 from __future__ import annotations
 
 import os
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -56,8 +55,8 @@ except ImportError as _err:  # pragma: no cover - depends on the installation
 from edison.core.task import DesignError
 from edison.tasks.robots import body as rb
 from edison.tasks.robots.env import DEPTH_FEATURES, N_ATTRS
+from edison.tasks.robots.render import Camera, MujocoUnavailable
 from edison.tasks.robots.specs import SPECS, RobotSpec
-from edison.tasks.robots.task import _gl_state
 
 __all__ = ["ENV_IDS", "RobotDesignEnv", "load_design", "register_envs"]
 
@@ -225,7 +224,7 @@ class RobotDesignEnv(gymnasium.Env):
         self.action_space = spaces.Box(low=-1.0, high=1.0, shape=(self.n_actuated,), dtype=np.float32)
         self._actions = np.zeros((1, self._env.max_nodes), dtype=np.float64)
         self._running = False
-        self._renderer: mujoco.Renderer | None = None
+        self._camera: Camera | None = None
 
     # -- simulation access ------------------------------------------------------------------------
     @property
@@ -282,30 +281,19 @@ class RobotDesignEnv(gymnasium.Env):
         model, data = self.model, self.data
         if model is None or data is None:
             raise RuntimeError(f"nothing to render: {self._env.slot_error(0)}")
-        if self._renderer is None:
-            # A second attempt after a failed GL context can abort the process: fail fast once
-            # rendering failed anywhere in it (the design pictures share this record).
-            if _gl_state["broken"]:
-                raise RuntimeError(_NO_GL.format(_gl_state["broken"]))
-            vis = model.vis.global_
-            vis.offwidth = max(int(vis.offwidth), self.render_width)
-            vis.offheight = max(int(vis.offheight), self.render_height)
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    self._renderer = mujoco.Renderer(model, self.render_height, self.render_width)
-            except Exception as err:
-                _gl_state["broken"] = f"{type(err).__name__}: {err}"
-                raise RuntimeError(_NO_GL.format(_gl_state["broken"])) from err
-        self._renderer.update_scene(data, camera="track")
-        return np.array(self._renderer.render(), dtype=np.uint8)
+        if self._camera is None:
+            self._camera = Camera(self.render_width, self.render_height)
+        try:
+            return self._camera.render(model, data, "track")
+        except MujocoUnavailable as err:  # once failed, every later call fails at once
+            raise RuntimeError(_NO_GL.format(err)) from err
 
     def close(self) -> None:
-        if self._renderer is not None:
+        if self._camera is not None:
             try:
-                self._renderer.close()
+                self._camera.close()
             finally:
-                self._renderer = None
+                self._camera = None
 
 
 def register_envs() -> list[str]:

@@ -35,43 +35,21 @@ that design and seed. The episode always runs to its end; frames are drawn for i
 
 Pictures and frames
 -------------------
-Frames come from the first of these the control env offers:
+The task draws, ``show_run`` only asks (see "Pictures and animations" in ``docs/tasks.md``).
+Frames are the control env's :meth:`~edison.core.task.ControlEnv.render` of slot 0 after each
+step, with ``env.render_size`` set to ``size`` (envs whose pictures have a size of their own keep
+it): the robot tasks render the robot in MuJoCo from a camera that frames it and its ground and
+follows it (:mod:`edison.tasks.robots.render`), the block tasks draw the design above the board
+or grid of the episode. An env without ``render`` gets no animation, and ``skipped`` says so, as
+it says why rendering failed (:class:`~edison.core.task.RenderError`). Each frame carries the step
+and the return so far, and a progress bar along its bottom edge.
 
-1. ``env.render_frame(slot) -> uint8 [H, W, 3]``: a task's own frame renderer;
-2. ``env.slot_data(slot) -> (mujoco.MjModel, mujoco.MjData)`` (the robot tasks): an offscreen
-   MuJoCo render of slot 0 after each step, ``size`` pixels, from a free camera the env points
-   with ``env.frame_camera(slot, camera, aspect)`` where it has that method (the robot tasks
-   frame the robot and its ground, and follow the robot), else from the model's camera ``track``
-   or MuJoCo's default free camera where there is none;
-3. ``env.board``, bool ``[num_envs, H, W]`` with row 0 at the bottom (Tetris): the board drawn
-   under the task's picture of the design, the piece placed by the step in its block's colour;
-4. ``env.built`` and ``env.target``, bool ``[num_envs, S * S]`` with ``env.size = S`` (pattern):
-   the grid under the task's picture of the design, target cells already built green, target
-   cells still missing pale, cells built outside the target red.
-
-Otherwise no animation is written and ``skipped`` says so. Each frame carries the step and the
-return so far, and a progress bar along its bottom edge; the bar also makes consecutive frames
-differ (GIF writers merge identical neighbours into one longer frame) so that the GIF holds one
-frame per step while ``frames`` does not exceed the frame width.
-
-Design pictures: for MuJoCo envs a render (``size`` pixels, same camera) of the design at the
-initial state of an episode reset with ``episode_seed``; for every other task, and where MuJoCo
-cannot render, the task's :meth:`~edison.core.task.DesignTask.render_design` at its own size.
-
-Offscreen OpenGL
-----------------
-MuJoCo renders through a GL context of the backend ``MUJOCO_GL`` names (``egl``, ``osmesa`` or
-``glfw``); where it names none, EGL and then OSMesa are tried. Importing this module sets
-``MUJOCO_GL=egl`` on Linux where it is unset and libEGL is installed (else ``osmesa`` where
-libOSMesa is), so that MuJoCo's own ``Renderer`` (used by a robot task's ``render_design``) also
-renders headless when this module is imported before ``mujoco``.
-The context is created here rather than by ``mujoco.Renderer``, whose backend is fixed when
-``mujoco`` is first imported. Without a working backend the pictures fall back to
-``render_design``, the MuJoCo animation is skipped, and ``skipped`` says what each backend
-answered. A failed render is recorded for the whole process, in the record the robot tasks'
-pictures keep, and never retried: once MuJoCo failed to make a render context, a second attempt
-can abort the process. So where a robot task's picture already failed in a process (``mujoco``
-imported without a usable ``MUJOCO_GL``), run ``show_run`` in a fresh one.
+Design pictures: where the env's ``picture_at_reset`` is true (the robot tasks), its ``render``
+right after a reset with the design and ``episode_seed``; otherwise, and for a design it cannot
+draw, the task's :meth:`~edison.core.task.DesignTask.render_design` at its own size. Once the env
+said it cannot render in this process (:class:`~edison.core.task.RenderUnavailable`: no OpenGL for
+MuJoCo, say), ``show_run`` asks it for nothing more: the remaining pictures come from
+``render_design`` and the animation is skipped with that reason.
 """
 
 from __future__ import annotations
@@ -81,30 +59,15 @@ import importlib
 import io
 import json
 import os
-import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
-
-
-def _default_gl_backend() -> None:
-    """``MUJOCO_GL=egl`` (else ``osmesa``) on Linux where it is unset and the library is there:
-    naming a backend whose library is missing would make ``import mujoco`` itself fail."""
-    if not sys.platform.startswith("linux") or os.environ.get("MUJOCO_GL"):
-        return
-    import ctypes.util
-
-    for backend, lib in (("egl", "EGL"), ("osmesa", "OSMesa")):
-        if ctypes.util.find_library(lib):
-            os.environ["MUJOCO_GL"] = backend
-            return
-
-
-_default_gl_backend()
+from typing import Any
 
 import numpy as np
 
-__all__ = ["SHOW_DIR", "MujocoUnavailable", "show_run"]
+from edison.core.task import RenderError, RenderUnavailable
+
+__all__ = ["SHOW_DIR", "show_run"]
 
 SHOW_DIR = "show"
 GIF_NAME = "best.gif"
@@ -113,155 +76,9 @@ MP4_NAME = "best.mp4"
 _BAR_DONE = (40, 40, 40)
 _BAR_TODO = (200, 200, 200)
 _WHITE = (255, 255, 255)
-_FRAME_MARGIN = 8
-_CAPTION_PX = 22  # room above a drawn frame for its caption
-_BLOCK_COLOURS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40))
-_GL_OFF = ("disable", "disabled", "off", "false", "0")
-_GL_BACKENDS = ("egl", "osmesa", "glfw")
 
 
-class MujocoUnavailable(RuntimeError):
-    """MuJoCo cannot render offscreen here; the message says what each GL backend answered."""
-
-
-# -- offscreen MuJoCo rendering -----------------------------------------------------------------------
-_gl_backend: dict[str, Any] = {"cls": None, "name": "", "error": ""}  # the first one that worked
-
-
-def _shared_gl_record() -> dict[str, str]:
-    """The process-wide record of a failed MuJoCo render, shared with the robot tasks' pictures:
-    after one failed ``MjrContext`` a second attempt can abort the whole process, so nothing
-    tries again once it is set."""
-    from edison.tasks.robots.task import _gl_state
-
-    return _gl_state
-
-
-def _gl_broken(why: str) -> MujocoUnavailable:
-    """Records a rendering failure for the whole process; returns the error to raise."""
-    _gl_backend["error"] = why
-    record = _shared_gl_record()
-    if not record["broken"]:
-        record["broken"] = why
-    return MujocoUnavailable(why)
-
-
-def _gl_context_class() -> tuple[Any, str]:
-    """The GL context class of the first working backend and its name; the probe runs once per
-    process (its result, good or bad, is kept)."""
-    if _gl_backend["error"]:
-        raise MujocoUnavailable(_gl_backend["error"])
-    earlier = _shared_gl_record()["broken"]
-    if earlier:
-        _gl_backend["error"] = (
-            f"MuJoCo rendering already failed in this process ({earlier}); run it again in a fresh process "
-            f"with MUJOCO_GL=egl or MUJOCO_GL=osmesa set before Python starts"
-        )
-        raise MujocoUnavailable(_gl_backend["error"])
-    if _gl_backend["cls"] is not None:
-        return _gl_backend["cls"], _gl_backend["name"]
-    wanted = os.environ.get("MUJOCO_GL", "").lower().strip()
-    if wanted in _GL_OFF:
-        _gl_backend["error"] = f"MuJoCo rendering is turned off (MUJOCO_GL={wanted})"
-        raise MujocoUnavailable(_gl_backend["error"])
-    order = [wanted] if wanted in _GL_BACKENDS else []
-    order += [b for b in ("egl", "osmesa") if b not in order]
-    errors = []
-    for name in order:
-        try:
-            cls = importlib.import_module(f"mujoco.{name}").GLContext
-            probe = cls(16, 16)
-            probe.make_current()
-            probe.free()
-        except Exception as err:  # any failure of a backend means: try the next one
-            errors.append(f"{name}: {type(err).__name__}: {err}")
-            continue
-        _gl_backend.update(cls=cls, name=name)
-        return cls, name
-    raise _gl_broken(
-        "no OpenGL backend for MuJoCo's offscreen rendering (" + "; ".join(errors) + "); "
-        "install EGL (libegl1) or OSMesa (libosmesa6) and set MUJOCO_GL=egl or MUJOCO_GL=osmesa"
-    )
-
-
-class _MujocoCamera:
-    """Offscreen renders of MuJoCo models (one GL context, one ``MjrContext`` per model)."""
-
-    def __init__(self, width: int, height: int):
-        import mujoco
-
-        self.mj = mujoco
-        self.width, self.height = width, height
-        cls, self.backend = _gl_context_class()
-        try:
-            self.gl = cls(width, height)
-            self.gl.make_current()
-        except Exception as err:
-            raise _gl_broken(f"the {self.backend} GL context failed: {type(err).__name__}: {err}") from None
-        self.rect = mujoco.MjrRect(0, 0, width, height)
-        self.option = mujoco.MjvOption()
-        self._models: dict[int, tuple[Any, Any, Any, Any]] = {}  # id(model): (model, scene, camera, MjrContext)
-        self._free = mujoco.MjvCamera()
-
-    def _prepare(self, model: Any) -> tuple[Any, Any, Any, Any]:
-        hit = self._models.get(id(model))
-        if hit is not None and hit[0] is model:
-            return hit
-        mj = self.mj
-        vis = model.vis.global_
-        vis.offwidth = max(int(vis.offwidth), self.width)  # the offscreen buffer must hold the frame
-        vis.offheight = max(int(vis.offheight), self.height)
-        scene = mj.MjvScene(model, maxgeom=2000)
-        camera = mj.MjvCamera()
-        cam_id = mj.mj_name2id(model, mj.mjtObj.mjOBJ_CAMERA, "track")
-        if cam_id >= 0:
-            camera.type = mj.mjtCamera.mjCAMERA_FIXED
-            camera.fixedcamid = cam_id
-        else:
-            camera.type = mj.mjtCamera.mjCAMERA_FREE
-            mj.mjv_defaultFreeCamera(model, camera)
-        self.gl.make_current()
-        try:
-            con = mj.MjrContext(model, mj.mjtFontScale.mjFONTSCALE_100.value)
-        except Exception as err:
-            raise _gl_broken(f"MuJoCo's render context failed ({self.backend}): {type(err).__name__}: {err}") from None
-        entry = (model, scene, camera, con)
-        self._models[id(model)] = entry
-        return entry
-
-    def render(self, model: Any, data: Any, frame: Callable[[Any, float], None] | None = None) -> np.ndarray:
-        """``uint8 [height, width, 3]`` of ``data``'s current state; ``frame(camera, aspect)``,
-        where given, points a free camera instead of the model's own."""
-        mj = self.mj
-        model, scene, camera, con = self._prepare(model)
-        if frame is not None:
-            camera = self._free
-            frame(camera, self.width / self.height)
-        rgb = np.empty((self.height, self.width, 3), dtype=np.uint8)
-        try:
-            self.gl.make_current()
-            mj.mjr_setBuffer(mj.mjtFramebuffer.mjFB_OFFSCREEN.value, con)
-            mj.mjv_updateScene(model, data, self.option, None, camera, mj.mjtCatBit.mjCAT_ALL.value, scene)
-            mj.mjr_render(self.rect, scene, con)
-            mj.mjr_readPixels(rgb, None, self.rect, con)
-        except Exception as err:
-            raise _gl_broken(f"MuJoCo rendering failed ({self.backend}): {type(err).__name__}: {err}") from None
-        return np.ascontiguousarray(rgb[::-1])
-
-    def close(self) -> None:
-        if self.gl is None:
-            return
-        try:
-            self.gl.make_current()
-            for _, _, _, con in self._models.values():
-                con.free()
-        finally:
-            self._models.clear()
-            self.gl.free()
-            self.gl = None
-
-
-# -- drawings -------------------------------------------------------------------------------------------
+# -- frames -------------------------------------------------------------------------------------------
 def _as_rgb(img: Any) -> np.ndarray:
     """A picture as contiguous ``uint8 [H, W, 3]`` (grey and RGBA pictures accepted; float
     pictures are read as ``[0, 1]``)."""
@@ -274,32 +91,6 @@ def _as_rgb(img: Any) -> np.ndarray:
     if a.ndim != 3 or a.shape[2] not in (3, 4) or a.shape[0] < 1 or a.shape[1] < 1:
         raise ValueError(f"a picture must be [H, W, 3]; got shape {np.shape(img)}")
     return np.ascontiguousarray(a[:, :, :3])
-
-
-def _grid(cells: np.ndarray, colours: np.ndarray, cell_px: int, line: tuple = (120, 120, 120)) -> np.ndarray:
-    """``cells`` int ``[R, C]`` (indices into ``colours [K, 3]``) drawn as a grid with 1-px lines."""
-    rows, cols = cells.shape
-    step = cell_px + 1
-    img = np.empty((rows * step + 1, cols * step + 1, 3), dtype=np.uint8)
-    img[:] = line
-    colours = np.asarray(colours, dtype=np.uint8)
-    for r in range(rows):
-        for c in range(cols):
-            img[1 + r * step : (r + 1) * step, 1 + c * step : (c + 1) * step] = colours[cells[r, c]]
-    return img
-
-
-def _stack(top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
-    """``top`` above ``bottom``, both centred, on white with margins (room for the caption on top)."""
-    m, c = _FRAME_MARGIN, _CAPTION_PX
-    w = max(top.shape[1], bottom.shape[1]) + 2 * m
-    h = c + top.shape[0] + bottom.shape[0] + 2 * m
-    img = np.empty((h, w, 3), dtype=np.uint8)
-    img[:] = _WHITE
-    for y, part in ((c, top), (c + m + top.shape[0], bottom)):
-        x = (w - part.shape[1]) // 2
-        img[y : y + part.shape[0], x : x + part.shape[1]] = part
-    return img
 
 
 def _font(height: int):
@@ -329,115 +120,6 @@ def _decorate(img: np.ndarray, i: int, n: int, step: int, ret: float, font: Any)
     except (TypeError, ValueError, OSError):  # a font without strokes
         draw.text((3, 2), text, font=font, fill=(0, 0, 0))
     return np.asarray(pic)
-
-
-class _Frames:
-    """Where an animation's frames come from: ``start`` after the reset, ``frame`` after each step."""
-
-    kind = ""
-
-    def start(self, env: Any) -> None:
-        pass
-
-    def frame(self, env: Any, info: dict) -> np.ndarray:
-        raise NotImplementedError
-
-
-class _EnvFrames(_Frames):
-    kind = "env.render_frame"
-
-    def frame(self, env, info):
-        return _as_rgb(env.render_frame(0))
-
-
-class _MujocoFrames(_Frames):
-    def __init__(self, camera: _MujocoCamera):
-        self.camera = camera
-        self.kind = f"mujoco/{camera.backend}"
-
-    def frame(self, env, info):
-        sim = env.slot_data(0)
-        if sim is None:
-            why = env.slot_error(0) if hasattr(env, "slot_error") else "no simulation"
-            raise MujocoUnavailable(f"the design has no simulation to render ({why})")
-        return self.camera.render(*sim, frame=_framer(env, 0))
-
-
-def _framer(env: Any, slot: int) -> Callable[[Any, float], None] | None:
-    """``env.frame_camera`` bound to ``slot``, or ``None`` where the env has none."""
-    f = getattr(env, "frame_camera", None)
-    return (lambda camera, aspect: f(slot, camera, aspect)) if callable(f) else None
-
-
-class _BoardFrames(_Frames):
-    """Tetris-like boards: ``env.board [n, H, W]``, row 0 at the bottom."""
-
-    kind = "board drawing"
-
-    def __init__(self, design_picture: np.ndarray):
-        self.design = design_picture
-        self.before = None
-        self.piece = None
-
-    def _remember(self, env):
-        self.before = np.array(env.board[0], dtype=bool)
-        self.piece = int(env.current_piece([0])[0]) if hasattr(env, "current_piece") else None
-
-    def start(self, env):
-        self._remember(env)
-
-    def frame(self, env, info):
-        board = np.array(env.board[0], dtype=bool)
-        cells = board.astype(np.int64)  # 0 empty, 1 placed earlier
-        if self.piece is not None:
-            cells[board & ~self.before] = 2 + self.piece % len(_BLOCK_COLOURS)
-        colours = np.array([(236, 236, 236), (110, 120, 140), *_BLOCK_COLOURS], dtype=np.uint8)
-        cell_px = max(6, min(20, 240 // max(board.shape)))
-        picture = _grid(cells[::-1], colours, cell_px)  # row 0 at the bottom of the picture
-        self._remember(env)
-        return _stack(self.design, picture)
-
-
-class _PatternFrames(_Frames):
-    """Pattern-like grids: ``env.built`` and ``env.target`` ``[n, S * S]``, ``env.size = S``."""
-
-    kind = "pattern drawing"
-
-    def __init__(self, design_picture: np.ndarray):
-        self.design = design_picture
-
-    def frame(self, env, info):
-        s = int(env.size)
-        built = np.asarray(env.built[0], dtype=bool).reshape(s, s)
-        target = np.asarray(env.target[0], dtype=bool).reshape(s, s)
-        cells = np.zeros((s, s), dtype=np.int64)
-        cells[target & ~built] = 1
-        cells[target & built] = 2
-        cells[built & ~target] = 3
-        colours = np.array([(236, 236, 236), (200, 228, 200), (44, 160, 44), (214, 39, 40)], dtype=np.uint8)
-        return _stack(self.design, _grid(cells, colours, max(8, min(32, 240 // s))))
-
-
-def _has_array(env: Any, name: str, ndim: int) -> bool:
-    a = getattr(env, name, None)
-    return isinstance(a, np.ndarray) and a.ndim == ndim and a.shape[0] == env.num_envs
-
-
-def _frame_source(env: Any, design_picture: Callable[[], np.ndarray], camera: Callable[[], _MujocoCamera]) -> _Frames:
-    """The frame source for ``env`` (see the module docstring); raises ``MujocoUnavailable`` or
-    ``LookupError`` (no way to draw this env) with the reason."""
-    if callable(getattr(env, "render_frame", None)):
-        return _EnvFrames()
-    if callable(getattr(env, "slot_data", None)):
-        return _MujocoFrames(camera())
-    if _has_array(env, "board", 3):
-        return _BoardFrames(design_picture())
-    if _has_array(env, "built", 2) and _has_array(env, "target", 2) and hasattr(env, "size"):
-        return _PatternFrames(design_picture())
-    raise LookupError(
-        f"{type(env).__name__} has no frame renderer (render_frame(slot), MuJoCo slot_data, a board, "
-        f"or built/target grids)"
-    )
 
 
 # -- files ----------------------------------------------------------------------------------------------
@@ -597,15 +279,17 @@ def show_run(
     task: Any = None,
 ) -> dict[str, Any]:
     """Pictures of a run's ``top`` best designs and an animation of the best one (see the module
-    docstring); ``size`` is ``(width, height)`` of MuJoCo pictures and frames, ``fps`` the
-    animation's frame rate, ``task`` a task object for runs of a task that is not registered.
+    docstring); ``size`` is ``(width, height)`` asked of the env's pictures and frames (the robot
+    tasks' MuJoCo renders), ``fps`` the animation's frame rate, ``task`` a task object for runs of
+    a task that is not registered.
 
     Returns a dict: ``out_dir``, ``task``, ``iteration`` and ``env_steps`` (of the checkpoint),
     ``ranking`` (``"re-evaluated"`` or ``"saved"``), ``designs`` (per rank: ``rank``, ``png``,
     ``eval_return``, ``buffer_value``, ``description``, ``design`` as JSON), ``pngs``, ``gif`` and
-    ``mp4`` (paths, ``None`` where not written), ``pictures`` and ``renderer`` (how pictures and
-    frames were made), ``suite``, ``episode_seed``, ``episode_return`` and ``episode_steps`` (the
-    whole episode), ``episode_end`` (``"terminated"`` or ``"truncated"``), ``frames`` (in the
+    ``mp4`` (paths, ``None`` where not written), ``pictures`` and ``renderer`` (what drew the
+    pictures and the frames: ``"render_design"`` or the env's ``render``, e.g.
+    ``"RobotEnv.render"``), ``suite``, ``episode_seed``, ``episode_return`` and ``episode_steps``
+    (the whole episode), ``episode_end`` (``"terminated"`` or ``"truncated"``), ``frames`` (in the
     animation), ``shown_return`` (over the animated steps), ``frame_ms``, ``render_s_per_frame``
     (drawing time per frame, the policy and simulation excluded), ``skipped`` (output name ->
     reason) and ``notes`` (pictures that fell back to ``render_design``, a capped frame rate).
@@ -636,40 +320,24 @@ def show_run(
         "episode_seed": episode_seed, "frame_ms": None, "render_s_per_frame": None, "skipped": {}, "notes": [],
     }
     env = task.make_control_env(1, suite)
+    env.render_size = size
+    renderer = f"{type(env).__name__}.render"
     slot = np.zeros(1, dtype=np.int64)
-    mujoco_env = callable(getattr(env, "slot_data", None)) and not callable(getattr(env, "render_frame", None))
-    camera: list[_MujocoCamera] = []
-    gl_error: list[str] = []
-
-    def get_camera() -> _MujocoCamera:
-        if gl_error:
-            raise MujocoUnavailable(gl_error[0])
-        if not camera:
-            try:
-                camera.append(_MujocoCamera(*size))
-            except MujocoUnavailable as err:
-                gl_error.append(str(err))
-                raise
-        return camera[0]
+    unavailable = ""  # why the env cannot render in this process, once it said so
 
     try:
         # -- pictures
-        notes = result["notes"]
         for k, r in enumerate(ranked, start=1):
             img = None
-            if mujoco_env and not gl_error:
+            if env.picture_at_reset and not unavailable:
                 env.reset(slot, [r.design], [episode_seed])
-                sim = env.slot_data(0)
-                if sim is None:
-                    why = env.slot_error(0) if hasattr(env, "slot_error") else "no simulation"
-                    notes.append(f"design {k}: render_design (it does not build: {why})")
-                else:
-                    try:
-                        img = get_camera().render(*sim, frame=_framer(env, 0))
-                        result["pictures"] = f"mujoco/{camera[0].backend}"
-                    except MujocoUnavailable as err:
-                        gl_error[:1] = [str(err)]
-                        result["skipped"]["mujoco pictures"] = str(err)
+                try:
+                    img = _as_rgb(env.render(0))
+                    result["pictures"] = renderer
+                except (RenderUnavailable, NotImplementedError) as err:
+                    unavailable = result["skipped"]["pictures"] = str(err)
+                except RenderError as err:
+                    result["notes"].append(f"design {k}: render_design ({err})")
             if img is None:
                 img = task.render_design(r.design)
             path = out / f"design_{k}.png"
@@ -682,36 +350,24 @@ def show_run(
             })
 
         # -- the episode
-        best = ranked[0].design
-        source, why_not = None, ""
-        if frames > 0:
-            try:
-                source = _frame_source(env, lambda: _as_rgb(task.render_design(best)), get_camera)
-                result["renderer"] = source.kind
-            except (LookupError, MujocoUnavailable) as err:
-                why_not = str(err)
-        else:
-            why_not = "frames=0"
-        env.reset(slot, [best], [episode_seed])
-        if source is not None:
-            source.start(env)
+        draw, why_not = frames > 0 and not unavailable, unavailable or ("" if frames > 0 else "frames=0")
+        env.reset(slot, [ranked[0].design], [episode_seed])
         policy = trainer.policy
         ret, steps, shown, drawn, draw_s = 0.0, 0, 0.0, [], 0.0
-        font = None
         while True:
             actions, _ = policy.act("control", env.observe(slot), True, None)
             res = env.step(slot, actions)
             ret += float(res.reward[0])
             steps += 1
-            if source is not None and steps <= frames:
+            if draw and steps <= frames:
                 t0 = time.perf_counter()
                 try:
-                    img = _as_rgb(source.frame(env, res.info))
-                except MujocoUnavailable as err:
-                    why_not, source, drawn = str(err), None, []
+                    img = _as_rgb(env.render(0))
+                except (RenderError, NotImplementedError) as err:
+                    why_not, draw, drawn = str(err), False, []
                 else:
                     if drawn and img.shape != drawn[0][0].shape:
-                        why_not, source, drawn = f"frame {steps} changed size to {img.shape}", None, []
+                        why_not, draw, drawn = f"frame {steps} changed size to {img.shape}", False, []
                     else:
                         drawn.append((img, steps, ret))
                         shown = ret
@@ -724,6 +380,7 @@ def show_run(
 
         # -- the animation
         if drawn:
+            result["renderer"] = renderer
             t0 = time.perf_counter()
             n = len(drawn)
             font = _font(drawn[0][0].shape[0])
@@ -750,7 +407,5 @@ def show_run(
             result["skipped"][MP4_NAME] = why_not
         complete = True
     finally:
-        if camera:
-            camera[0].close()
         _settle(out, earlier, written, complete)
     return result

@@ -679,6 +679,16 @@ class RobotEnv(ControlEnv):
         lookat = offset + root
         _set_camera(camera, lookat, distance, az, el)
 
+    picture_at_reset = True  # render right after a reset: the design at its start pose
+
+    def render(self, slot: int) -> np.ndarray:
+        """``uint8 [H, W, 3]`` of the slot's robot as it is now, ``(W, H) = render_size`` (default
+        320 x 240), from the free camera of :meth:`frame_camera`; see
+        :func:`edison.tasks.robots.render.render_slot`."""
+        from edison.tasks.robots.render import render_slot
+
+        return render_slot(self, slot)
+
     def slot_error(self, slot: int) -> str:
         """Why the slot's design failed ("" if it did not)."""
         return self._errors[int(slot)]

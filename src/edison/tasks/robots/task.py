@@ -19,20 +19,18 @@ nodes (and of inert attributes) are ignored, and a skeleton move a body may not 
 :mod:`edison.tasks.robots.env`.
 
 Pictures: :meth:`RobotTask.render_design` renders the design at its start pose with MuJoCo's
-offscreen renderer (``MUJOCO_GL=egl`` or ``osmesa`` on a machine without a display), from a free
-camera that frames the robot and its ground (:func:`~edison.tasks.robots.env.frame_view`: from the
-side and slightly above for the planar tasks with gravity, a whole gap in view over the Gap
-Crosser terrain), and falls back to a line drawing of the capsules projected on the task's plane
-(top view for 3D) where rendering is unavailable.
+offscreen renderer (EGL or OSMesa on a machine without a display), from a free camera that frames
+the robot and its ground (:func:`~edison.tasks.robots.env.frame_view`: from the side and slightly
+above for the planar tasks with gravity, a whole gap in view over the Gap Crosser terrain), and
+falls back to a line drawing of the capsules projected on the task's plane (top view for 3D) where
+rendering is unavailable. Both are in :mod:`edison.tasks.robots.render`.
 """
 
 from __future__ import annotations
 
 import math
-import warnings
 from typing import Any, Hashable, Sequence
 
-import mujoco
 import numpy as np
 
 from edison.core.task import DesignError, DesignTask
@@ -42,12 +40,10 @@ from edison.tasks.robots.env import (
     DEPTH_FEATURES,
     N_ATTRS,
     RobotEnv,
-    frame_view,
     graph_observation,
-    raise_until_free,
-    robot_model_xml,
     sim_width,
 )
+from edison.tasks.robots.render import RENDER_HEIGHT, RENDER_WIDTH, design_picture, draw_robot  # noqa: F401
 from edison.tasks.robots.specs import RobotSpec, get_spec
 
 __all__ = [
@@ -59,9 +55,7 @@ __all__ = [
     "draw_robot",
 ]
 
-RENDER_HEIGHT, RENDER_WIDTH = 240, 320
 RENDER_MODES = ("auto", "mujoco", "lines")
-_gl_state = {"broken": ""}  # set once MuJoCo rendering failed in this process
 
 
 def _count(name: str, value: Any, lo: int) -> int:
@@ -236,39 +230,7 @@ class RobotTask(DesignTask):
     def render_design(self, design: rb.Robot) -> np.ndarray:
         if not isinstance(design, rb.Robot) or design.spec_name != self.name:
             raise DesignError(f"not a {self.name} robot: {type(design).__name__}")
-        if self.render == "lines":
-            return draw_robot(design)
-        if self.render == "mujoco":
-            return self._render_mujoco(design)
-        if not _gl_state["broken"]:
-            try:
-                return self._render_mujoco(design)
-            except Exception as err:  # no GL context here: draw instead, and stop trying
-                _gl_state["broken"] = f"{type(err).__name__}: {err}"
-        return draw_robot(design)
-
-    def _render_mujoco(self, design: rb.Robot) -> np.ndarray:
-        model = mujoco.MjModel.from_xml_string(robot_model_xml(design, self.spec))
-        data = mujoco.MjData(model)
-        if self.spec.reset_raise_until_free:
-            raise_until_free(model, data, 1, self.spec.reset_raise_step)
-        else:
-            mujoco.mj_forward(model, data)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            renderer = mujoco.Renderer(model, RENDER_HEIGHT, RENDER_WIDTH)
-        camera = mujoco.MjvCamera()
-        camera.type = mujoco.mjtCamera.mjCAMERA_FREE
-        lookat, camera.distance, camera.azimuth, camera.elevation = frame_view(
-            model, data, self.spec, RENDER_WIDTH / RENDER_HEIGHT
-        )
-        camera.lookat[:] = lookat
-        try:
-            renderer.update_scene(data, camera=camera)
-            img = np.asarray(renderer.render(), dtype=np.uint8)
-        finally:
-            renderer.close()
-        return np.ascontiguousarray(img[:, :, :3])
+        return design_picture(design, self.spec, self.render)
 
 
 class SwimmerTask(RobotTask):
@@ -289,109 +251,3 @@ class Locomotion3DTask(RobotTask):
 class GapCrosserTask(RobotTask):
     def __init__(self, **kwargs: Any):
         super().__init__("gapcrosser", **kwargs)
-
-
-# -- the line drawing ---------------------------------------------------------------------------------
-_BACKGROUND = np.array([246, 246, 242], dtype=np.uint8)
-_GROUND = np.array([120, 150, 120], dtype=np.uint8)
-_JOINT = np.array([40, 40, 40], dtype=np.uint8)
-_DEPTH_COLOURS = np.array([[70, 90, 160], [214, 96, 77], [230, 160, 60], [90, 160, 100]], dtype=np.uint8)
-
-
-def _capsules(robot: rb.Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """World start/end points (at ``qpos0``), radii and depths of every body's geom."""
-    spec = robot.spec
-    vals = rb.attribute_values(robot)
-    bones = rb.bone_vectors(robot)
-    starts = rb.body_starts(robot)
-    p0 = np.zeros_like(starts)
-    p1 = np.zeros_like(starts)
-    radius = np.zeros(robot.n_bodies)
-    for i in range(robot.n_bodies):
-        if i == 0 and spec.root_sphere_radius is not None:
-            p0[i] = p1[i] = starts[i]
-            radius[i] = spec.root_sphere_radius
-            continue
-        length = float(np.linalg.norm(bones[i]))
-        ext = vals[i, rb.EXT_START] if length >= rb.MIN_BONE_LENGTH else 0.0
-        d = bones[i] / length if length >= rb.MIN_BONE_LENGTH else np.zeros(3)
-        p0[i] = starts[i] - ext * d
-        p1[i] = starts[i] + bones[i]
-        radius[i] = vals[i, rb.RADIUS]
-    depth = np.array([b.depth for b in robot.bodies])
-    return p0, p1, radius, depth
-
-
-def draw_robot(robot: rb.Robot, height: int = RENDER_HEIGHT, width: int = RENDER_WIDTH) -> np.ndarray:
-    """``uint8 [height, width, 3]``: the capsules projected on the task's plane (x-z for the
-    planar tasks with gravity, x-y for Swimmer and, seen from above, for 3D), coloured by depth,
-    joints dark, with the ground where it is in view (over the Gap Crosser terrain its profile,
-    at least a period and a gap long, so a gap shows)."""
-    spec = robot.spec
-    p0, p1, radius, depth = _capsules(robot)
-    joints = rb.body_starts(robot)
-    ground = 0.0
-    if spec.plane == "xz":
-        ground = spec.terrain.top if spec.terrain is not None else 0.0
-    if spec.plane == "xz" and spec.reset_raise_until_free:  # raised off the ground as at a reset
-        low = float(np.minimum(p0[:, 2], p1[:, 2]).min() - radius.max(initial=0.0))
-        step = spec.reset_raise_step
-        lift = step * math.ceil((ground - low) / step - 1e-9) if low < ground else 0.0
-        for p in (p0, p1, joints):
-            p[:, 2] += lift
-    axes = (0, 2) if spec.plane == "xz" else (0, 1)
-    a0, a1 = p0[:, axes], p1[:, axes]
-    pts = np.concatenate([a0, a1])
-    r = np.concatenate([radius, radius])
-    lo = (pts - r[:, None]).min(axis=0)
-    hi = (pts + r[:, None]).max(axis=0)
-    if spec.plane == "xz":
-        lo[1] = min(lo[1], ground - (0.6 if spec.terrain is not None else 0.05))  # a strip of ground
-    if spec.terrain is not None:
-        mid, half = (lo[0] + hi[0]) / 2, (spec.terrain.period + 1.3) / 2
-        lo[0], hi[0] = min(lo[0], mid - half), max(hi[0], mid + half)
-    span = np.maximum(hi - lo, 0.2)
-    margin = 12
-    scale = min((width - 2 * margin) / span[0], (height - 2 * margin) / span[1])
-    centre = (lo + hi) / 2
-
-    def to_px(p: np.ndarray) -> np.ndarray:  # (u, v) world -> (col, row) pixels
-        col = width / 2 + (p[..., 0] - centre[0]) * scale
-        row = height / 2 - (p[..., 1] - centre[1]) * scale
-        return np.stack([col, row], axis=-1)
-
-    img = np.empty((height, width, 3), dtype=np.uint8)
-    img[:] = _BACKGROUND
-    if spec.plane == "xz":
-        x = centre[0] + (np.arange(width) + 0.5 - width / 2) / scale
-        z = spec.terrain.height(x) if spec.terrain is not None else np.full(width, ground)
-        with np.errstate(invalid="ignore"):
-            top = np.where(np.isfinite(z), np.round(height / 2 - (z - centre[1]) * scale), height)
-        below = np.arange(height)[:, None] >= np.clip(top, 0, height)[None, :]
-        img[below] = _GROUND
-    rows, cols = np.mgrid[0:height, 0:width]
-    pix = np.stack([cols + 0.5, rows + 0.5], axis=-1).astype(np.float64)
-
-    def fill_segment(q0: np.ndarray, q1: np.ndarray, rad: float, colour: np.ndarray) -> None:
-        c0, r0 = np.floor(np.minimum(q0, q1) - rad - 1).astype(int)
-        c1, r1 = np.ceil(np.maximum(q0, q1) + rad + 1).astype(int)
-        c0, r0 = max(c0, 0), max(r0, 0)
-        c1, r1 = min(c1, width), min(r1, height)
-        if c0 >= c1 or r0 >= r1:
-            return
-        p = pix[r0:r1, c0:c1]
-        d = q1 - q0
-        dd = float(d @ d)
-        t = np.clip(((p - q0) @ d) / dd, 0.0, 1.0) if dd > 1e-12 else np.zeros(p.shape[:2])
-        near = q0 + t[..., None] * d
-        dist = np.linalg.norm(p - near, axis=-1)
-        img[r0:r1, c0:c1][dist <= rad] = colour
-
-    q0s, q1s = to_px(a0), to_px(a1)
-    for i in np.argsort(depth, kind="stable"):
-        colour = _DEPTH_COLOURS[min(int(depth[i]), len(_DEPTH_COLOURS) - 1)]
-        fill_segment(q0s[i], q1s[i], max(radius[i] * scale, 1.5), colour)
-    starts = to_px(joints[:, axes])
-    for i in range(1, robot.n_bodies):
-        fill_segment(starts[i], starts[i], 2.5, _JOINT)
-    return img
