@@ -58,7 +58,6 @@ import hashlib
 import importlib
 import io
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -123,57 +122,27 @@ def _decorate(img: np.ndarray, i: int, n: int, step: int, ret: float, font: Any)
 
 
 # -- files ----------------------------------------------------------------------------------------------
-def _palette_for(frames: list[np.ndarray]):
-    """One palette for all frames: 254 colours of a few sample frames plus the bar's colours (kept
-    exact, so the bar tells consecutive frames apart)."""
-    from PIL import Image
-
-    picks = np.unique(np.linspace(0, len(frames) - 1, num=min(len(frames), 8)).round().astype(int))
-    montage = Image.fromarray(np.concatenate([frames[i] for i in picks], axis=0))
-    pal_img = montage.quantize(colors=254, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
-    pal = list(pal_img.getpalette() or [0, 0, 0])[: 254 * 3]
-    while len(pal) < 254 * 3:
-        pal += pal[:3]
-    pal += [*_BAR_DONE, *_BAR_TODO]
-    out = Image.new("P", (1, 1))
-    out.putpalette(pal)
-    return out
+def _frame_ms(fps: float) -> int:
+    """A GIF frame's duration in milliseconds: GIFs count hundredths of a second, and viewers slow
+    frames under 20 ms down, so 50 fps is the fastest."""
+    return max(20, int(round(1000.0 / fps / 10.0)) * 10)
 
 
-def _write_gif(path: Path, frames: list[np.ndarray], fps: float, written: dict[str, str]) -> int:
-    """Writes the GIF; returns the frame duration in milliseconds (GIFs count hundredths of a
-    second, and viewers slow frames under 20 ms down, so 50 fps is the fastest)."""
-    from PIL import Image
+def _write_gif(path: Path, frames: list[np.ndarray], ms: int, written: dict[str, str]) -> None:
+    import imageio.v3 as iio
 
-    ms = max(20, int(round(1000.0 / fps / 10.0)) * 10)
-    palette = _palette_for(frames)
-    pics = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
-    buf = io.BytesIO()
-    pics[0].save(buf, format="GIF", save_all=True, append_images=pics[1:], duration=ms, loop=0, optimize=False)
-    _put(path, buf.getvalue(), written)
-    return ms
+    _put(path, iio.imwrite("<bytes>", np.stack(frames), extension=".gif", plugin="pillow", duration=ms, loop=0),
+         written)
 
 
 def _write_mp4(path: Path, frames: list[np.ndarray], fps: float, written: dict[str, str]) -> None:
-    import imageio_ffmpeg
+    import imageio.v3 as iio
 
     h, w = frames[0].shape[:2]
-    ph, pw = h + h % 2, w + w % 2  # yuv420p wants even sides
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")  # ffmpeg reads the format off the suffix
-    try:
-        writer = imageio_ffmpeg.write_frames(str(tmp), (pw, ph), fps=float(fps), macro_block_size=1,
-                                             pix_fmt_in="rgb24", pix_fmt_out="yuv420p")
-        writer.send(None)
-        try:
-            buf = np.zeros((ph, pw, 3), dtype=np.uint8)
-            for f in frames:
-                buf[:h, :w] = f
-                writer.send(np.ascontiguousarray(buf))
-        finally:
-            writer.close()
-        _put(path, tmp.read_bytes(), written)
-    finally:
-        tmp.unlink(missing_ok=True)
+    video = np.zeros((len(frames), h + h % 2, w + w % 2, 3), dtype=np.uint8)  # yuv420p wants even sides
+    video[:, :h, :w] = frames
+    _put(path, iio.imwrite("<bytes>", video, extension=".mp4", plugin="FFMPEG", fps=float(fps), macro_block_size=1,
+                           pixelformat="yuv420p"), written)
 
 
 def _save_png(path: Path, img: np.ndarray, written: dict[str, str]) -> None:
@@ -388,7 +357,8 @@ def show_run(
             draw_s += time.perf_counter() - t0
             result["render_s_per_frame"] = draw_s / n
             gif = out / GIF_NAME
-            result["frame_ms"] = _write_gif(gif, images, fps, written)
+            result["frame_ms"] = _frame_ms(fps)
+            _write_gif(gif, images, result["frame_ms"], written)
             result["gif"] = str(gif)
             if fps > 50:
                 result["notes"].append(f"GIF frames last at least 20 ms: {GIF_NAME} plays at 50 fps, not {fps:g}")
