@@ -294,7 +294,7 @@ import json, math, sys
 import numpy as np
 import mujoco
 from edison.tasks.robots import body as rb
-from edison.tasks.robots.env import RobotEnv, frame_view, raise_until_free, robot_model_xml
+from edison.tasks.robots.env import RobotEnv, frame_view, robot_model_xml, start_pose
 from edison.tasks.robots.render import RENDER_HEIGHT, RENDER_WIDTH, broken
 from edison.tasks.robots.task import RobotTask
 
@@ -332,10 +332,7 @@ for name in ("gapcrosser", "locomotion2d", "locomotion3d", "swimmer"):
     img = task.render_design(r)  # the design picture itself, and its pose and camera here
     model = mujoco.MjModel.from_xml_string(robot_model_xml(r, task.spec))
     data = mujoco.MjData(model)
-    if task.spec.reset_raise_until_free:
-        raise_until_free(model, data, 1, task.spec.reset_raise_step)
-    else:
-        mujoco.mj_forward(model, data)
+    start_pose(model, data, task.spec)
     pic = robot_pixels(model, data, free(*frame_view(model, data, task.spec, W / H)))
     env = RobotEnv(name, 1)
     env.reset([0], [r], [0])

@@ -46,7 +46,7 @@ import numpy as np
 
 from edison.core.task import RenderError, RenderUnavailable
 from edison.tasks.robots import body as rb
-from edison.tasks.robots.env import frame_view, raise_until_free, robot_model_xml
+from edison.tasks.robots.env import frame_view, robot_model_xml, start_pose
 from edison.tasks.robots.specs import RobotSpec
 
 __all__ = [
@@ -194,8 +194,8 @@ def _free_camera(lookat: np.ndarray, distance: float, azimuth: float, elevation:
 
 # -- design pictures -------------------------------------------------------------------------------
 def design_picture(robot: rb.Robot, spec: RobotSpec, mode: str = "auto") -> np.ndarray:
-    """``uint8 [RENDER_HEIGHT, RENDER_WIDTH, 3]``: the design at its start pose (raised off the
-    ground as at a reset, no reset noise) from the free camera of
+    """``uint8 [RENDER_HEIGHT, RENDER_WIDTH, 3]``: the design at its start pose
+    (:func:`~edison.tasks.robots.env.start_pose` without reset noise) from the free camera of
     :func:`~edison.tasks.robots.env.frame_view`. ``mode``: ``"auto"`` (MuJoCo, else
     :func:`draw_robot`), ``"mujoco"`` (MuJoCo only; its errors propagate) or ``"lines"``."""
     if mode == "lines":
@@ -213,10 +213,7 @@ def design_picture(robot: rb.Robot, spec: RobotSpec, mode: str = "auto") -> np.n
 def _mujoco_picture(robot: rb.Robot, spec: RobotSpec) -> np.ndarray:
     model = mujoco.MjModel.from_xml_string(robot_model_xml(robot, spec))
     data = mujoco.MjData(model)
-    if spec.reset_raise_until_free:
-        raise_until_free(model, data, 1, spec.reset_raise_step)
-    else:
-        mujoco.mj_forward(model, data)
+    start_pose(model, data, spec)
     camera = Camera(RENDER_WIDTH, RENDER_HEIGHT)
     try:
         return camera.render(model, data, _free_camera(*frame_view(model, data, spec, RENDER_WIDTH / RENDER_HEIGHT)))
