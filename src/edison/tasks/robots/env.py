@@ -334,11 +334,10 @@ def frame_view(
         r = float((np.linalg.norm(centre - root, axis=1) + radius).max())
         lo, hi = root - r, root + r
         if kin.grounded:  # nothing goes below the ground
-            lo[2] = max(lo[2], (spec.terrain.top if spec.terrain is not None else 0.0) - 0.1)
+            lo[2] = max(lo[2], spec.ground_height - 0.1)
     azimuth, elevation = kin.view_angles
     if kin.grounded:
-        ground = spec.terrain.top if spec.terrain is not None else 0.0
-        lo[2] = min(lo[2], ground - 0.1)
+        lo[2] = min(lo[2], spec.ground_height - 0.1)
     if spec.terrain is not None:
         span = spec.terrain.period + 1.3
         mid = (lo[0] + hi[0]) / 2

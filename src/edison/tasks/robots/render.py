@@ -285,7 +285,7 @@ def draw_robot(robot: rb.Robot, height: int = RENDER_HEIGHT, width: int = RENDER
     joints = rb.body_starts(robot)
     ground = 0.0
     if spec.plane == "xz":
-        ground = spec.terrain.top if spec.terrain is not None else 0.0
+        ground = spec.ground_height
     if spec.plane == "xz" and spec.reset_raise_until_free:  # raised off the ground as at a reset
         low = float(np.minimum(p0[:, 2], p1[:, 2]).min() - radius.max(initial=0.0))
         step = spec.reset_raise_step

@@ -276,6 +276,12 @@ class RobotSpec:
         return self.new_body_max_depth - 1
 
     @property
+    def ground_height(self) -> float:
+        """The height of the ground's top: the terrain's top where there is one, else the
+        floor's ``z = 0``."""
+        return self.terrain.top if self.terrain is not None else 0.0
+
+    @property
     def n_root_children(self) -> int:
         """Children of the root in the seed; the root never adds and depth-1 bodies never go."""
         return sum(1 for b in self.seed if b.parent == 0)
