@@ -154,6 +154,12 @@ class Kinematics:
         it and a picture shows a strip of it."""
         return self.height_index is not None
 
+    @property
+    def vertical(self) -> bool:
+        """Whether the bones' plane holds the vertical (gravity in the plane), so that a drawing
+        projected on it (:attr:`offset_axes`) sees the robot from the side, over its ground."""
+        return 2 in self.offset_axes
+
     def root_xy(self, qpos: np.ndarray) -> tuple[float, float]:
         """The root's world x and y (the root joints' ``qpos`` are world coordinates)."""
         return float(qpos[0]), float(qpos[1])

@@ -47,6 +47,7 @@ import numpy as np
 from edison.core.task import RenderError, RenderUnavailable
 from edison.tasks.robots import body as rb
 from edison.tasks.robots.env import frame_view, robot_model_xml, start_pose
+from edison.tasks.robots.kinematics import kinematics
 from edison.tasks.robots.specs import RobotSpec
 
 __all__ = [
@@ -281,24 +282,23 @@ def draw_robot(robot: rb.Robot, height: int = RENDER_HEIGHT, width: int = RENDER
     joints dark, with the ground where it is in view (over the Gap Crosser terrain its profile,
     at least a period and a gap long, so a gap shows)."""
     spec = robot.spec
+    kin = kinematics(spec)
     p0, p1, radius, depth = _capsules(robot)
     joints = rb.body_starts(robot)
-    ground = 0.0
-    if spec.plane == "xz":
-        ground = spec.ground_height
-    if spec.plane == "xz" and spec.reset_raise_until_free:  # raised off the ground as at a reset
+    ground = spec.ground_height
+    if kin.vertical and spec.reset_raise_until_free:  # raised off the ground as at a reset
         low = float(np.minimum(p0[:, 2], p1[:, 2]).min() - radius.max(initial=0.0))
         step = spec.reset_raise_step
         lift = step * math.ceil((ground - low) / step - 1e-9) if low < ground else 0.0
         for p in (p0, p1, joints):
             p[:, 2] += lift
-    axes = (0, 2) if spec.plane == "xz" else (0, 1)
+    axes = kin.offset_axes
     a0, a1 = p0[:, axes], p1[:, axes]
     pts = np.concatenate([a0, a1])
     r = np.concatenate([radius, radius])
     lo = (pts - r[:, None]).min(axis=0)
     hi = (pts + r[:, None]).max(axis=0)
-    if spec.plane == "xz":
+    if kin.vertical:
         lo[1] = min(lo[1], ground - (0.6 if spec.terrain is not None else 0.05))  # a strip of ground
     if spec.terrain is not None:
         mid, half = (lo[0] + hi[0]) / 2, (spec.terrain.period + 1.3) / 2
@@ -315,7 +315,7 @@ def draw_robot(robot: rb.Robot, height: int = RENDER_HEIGHT, width: int = RENDER
 
     img = np.empty((height, width, 3), dtype=np.uint8)
     img[:] = _BACKGROUND
-    if spec.plane == "xz":
+    if kin.vertical:
         x = centre[0] + (np.arange(width) + 0.5 - width / 2) / scale
         z = spec.terrain.height(x) if spec.terrain is not None else np.full(width, ground)
         with np.errstate(invalid="ignore"):
