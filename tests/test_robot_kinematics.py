@@ -194,3 +194,11 @@ def test_tracking_camera_and_view_angles(name):
     assert model.cam_bodyid[cam.id] == 1  # in the root body
     azimuth, elevation = kin.view_angles
     assert azimuth == 90.0 and -90.0 < elevation < 0.0
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_side_view_and_ground_of_the_pictures(name):
+    kin, spec = kinematics(name), SPECS[name]
+    assert kin.vertical == (name in ("locomotion2d", "gapcrosser"))  # the line drawing's side view
+    assert kin.vertical <= kin.grounded
+    assert spec.ground_height == (0.5 if name == "gapcrosser" else 0.0)  # the terrain's top, else the floor
