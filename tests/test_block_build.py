@@ -123,3 +123,36 @@ def test_an_unplayable_null_design_never_enters_the_buffer(tmp_path):
     t = Trainer(cfg, tmp_path / "r", task=build)
     t.run()
     assert len(t.buffer) > 0 and all(build.is_finished(e.design) for e in t.buffer.entries)
+
+
+@pytest.mark.parametrize("task", [TetrisTask(), PatternTask()], ids=["tetris", "pattern"])
+def test_designs_with_one_key_are_one_design_to_the_controller(task):
+    """The buffer keys a design by its blocks' shapes (rotation, position in the grid and order
+    forgotten) and replays the design it stored first; the control env must then play every
+    design of a key alike, or a controller trained on one rotation misplays the stored one."""
+    rng = np.random.default_rng(0)
+    l_block, t_block, o_block, s_block = (pieces.shape_mask(n) for n in ("L", "T", "O", "S"))
+    a = (l_block, t_block, o_block, s_block)
+    # the same shapes, each turned and shifted in its grid, in another order
+    b = (pieces.rotate(s_block, 1), pieces.rotate(t_block, 2), o_block, pieces.rotate(l_block, 3))
+    assert task.design_key(a) == task.design_key(b) and a != b
+    n = 4
+    env_a, env_b = task.make_control_env(n), task.make_control_env(n)
+    env_a.reset(np.arange(n), [a] * n, list(range(n)))
+    env_b.reset(np.arange(n), [b] * n, list(range(n)))
+    slots = np.arange(n)
+    for _ in range(30):
+        oa, ob = env_a.observe(slots), env_b.observe(slots)
+        assert oa.keys() == ob.keys()
+        for k in oa:
+            np.testing.assert_array_equal(oa[k], ob[k], err_msg=k)
+        mask = oa["mask"][:, 0, :]
+        actions = np.array([rng.choice(np.flatnonzero(m)) for m in mask])
+        ra, rb = env_a.step(slots, actions), env_b.step(slots, actions)
+        np.testing.assert_array_equal(ra.reward, rb.reward)
+        np.testing.assert_array_equal(ra.terminated, rb.terminated)
+        done = np.flatnonzero(ra.terminated | ra.truncated)
+        if done.size:
+            seeds = list(range(100, 100 + done.size))
+            env_a.reset(done, [a] * done.size, seeds)
+            env_b.reset(done, [b] * done.size, seeds)

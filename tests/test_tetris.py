@@ -5,6 +5,7 @@ import pytest
 
 from edison.tasks.blocks import pieces
 from edison.tasks.blocks.tetris import TetrisTask
+from edison.tasks.blocks.design import played_design
 
 O, T, L = pieces.SHAPES["O"], pieces.SHAPES["T"], pieces.SHAPES["L"]
 
@@ -88,7 +89,7 @@ def test_matches_reference(width, height, max_placements):
         next_seed += len(slots)
         env.reset(np.array(slots), designs, seeds)
         for s, d, sd in zip(slots, designs, seeds):
-            refs[s] = RefTetris(width, height, max_placements, -100.0, d, sd)
+            refs[s] = RefTetris(width, height, max_placements, -100.0, played_design(d), sd)  # played canonically
 
     start(list(range(n)))
     stats = {"lines": 0, "topouts": 0, "truncs": 0}

@@ -251,7 +251,19 @@ def check_reset_args(slots: np.ndarray, designs: Sequence[Any], seeds: Sequence[
     if len(designs) != len(slots) or len(seeds) != len(slots):
         raise ValueError(f"reset needs one design and one seed per slot; got {len(slots)} slots, "
                          f"{len(designs)} designs, {len(seeds)} seeds")
-    return [check_design(d) for d in designs]
+    return [played_design(check_design(d)) for d in designs]
+
+
+def played_design(design: BlockDesign) -> BlockDesign:
+    """The design as the control envs play it: each block in its canonical rotation and position,
+    the blocks in canonical order (the design's key, :meth:`BlockDesignTask.design_key`).
+
+    The game depends on neither, but a controller that sees the blocks' cells and turns them by
+    its action would: trained on one rotation of a block, it misplays another, so a buffered
+    design (stored as first met) would play worse than the same design as the design policy now
+    builds it, and reusing the buffer would look worse than it is. Played canonically, every
+    design with one key is one design to the controller too."""
+    return tuple(sorted(pieces.canonical(b) for b in design))  # type: ignore[return-value]
 
 
 def group_slots(slots: np.ndarray, designs: Sequence[BlockDesign]) -> list[tuple[BlockDesign, np.ndarray]]:
