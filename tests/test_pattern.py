@@ -4,9 +4,16 @@ import numpy as np
 import pytest
 
 from edison.tasks.blocks import pieces
-from edison.tasks.blocks.pattern import PatternTask, matching_rate
+from edison.tasks.blocks.design import played_design
+from edison.tasks.blocks.pattern import PatternTask, block_cells_at, matching_rate, played_placement
 
-O, T, L, S = (pieces.SHAPES[n] for n in "OTLS")
+O, T, S = (pieces.SHAPES[n] for n in "OTS")
+# The env plays each design canonically (played_design), so the hand-made cases state their blocks
+# in the pose and order they are played in: O, T and S are canonical as drawn, the L's canonical
+# pose is "###/#.." (its drawing in pieces.SHAPES is this L turned 3 times), and the canonical
+# order of these four is L T O S.
+L = pieces.canonical(pieces.SHAPES["L"])
+D = (L, T, O, S)
 
 
 @pytest.fixture(scope="module")
@@ -63,12 +70,28 @@ def test_heldout_bumps_past_collisions():
         PatternTask(size=3, pieces_per_target=1, generator=("O",) * 4, n_train_targets=64, n_heldout_targets=2)
 
 
-def test_replaying_generating_placements_reaches_perfect_match(task):
+def test_hand_made_designs_are_played_as_given():
+    assert played_design(D) == D
+    assert pieces.to_rows(L) == ["###", "#..", "..."]
+
+
+@pytest.fixture(scope="module")
+def odd_generator_task():
+    # A generator whose played form reorders it, turns its J and L and holds one shape twice.
+    return PatternTask(generator=("J", "O", "L", "J"), n_train_targets=32, n_heldout_targets=32)
+
+
+@pytest.mark.parametrize("which", ["task", "odd_generator_task"])
+def test_replaying_generating_placements_reaches_perfect_match(which, request):
+    task = request.getfixturevalue(which)
+    assert task.generator_design() == played_design(task.generator_masks)
     for suite in task.eval_suites():
         targets = task.targets(suite)
         n = len(targets)
         env = task.make_control_env(n, suite)
-        env.reset(np.arange(n), [task.generator_design()] * n, list(range(n)))
+        # The placements are the played generator's; the generator as named is played the same.
+        designs = [task.generator_design() if i % 2 else task.generator_masks for i in range(n)]
+        env.reset(np.arange(n), designs, list(range(n)))
         total = np.zeros(n)
         for step in range(task.pieces_per_target):
             acts = np.array([task.placement_action(*task.target_placements(suite, i)[step]) for i in range(n)])
@@ -79,6 +102,17 @@ def test_replaying_generating_placements_reaches_perfect_match(task):
         np.testing.assert_allclose(total, 1.0)
         np.testing.assert_allclose(res.info["matching_rate"], 1.0)
         np.testing.assert_array_equal(env.built.reshape(n, 6, 6), targets)
+
+
+def test_played_placement_covers_the_same_cells():
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        design = tuple(int(v) for v in rng.choice(pieces.VALID_MASKS, size=4))
+        b, k = int(rng.integers(4)), int(rng.integers(4))
+        j, q, r, c = played_placement(design, (b, k, 1, 2))
+        assert (r, c) == (1, 2)
+        np.testing.assert_array_equal(block_cells_at(played_design(design)[j], q, r, c, 6),
+                                      block_cells_at(design[b], k, 1, 2, 6))
 
 
 def test_return_equals_final_matching_rate(task):
@@ -103,17 +137,17 @@ def test_return_equals_final_matching_rate(task):
 def test_hand_made_episode_rewards():
     task = PatternTask(size=4, pieces_per_target=2, generator=("O", "O", "L", "T"), n_train_targets=4, n_heldout_targets=4)
     env = task.make_control_env(1)
-    env.reset(np.array([0]), [(O, T, L, S)], [0])
+    env.reset(np.array([0]), [D], [0])
     target = task.train_targets[0]
-    # Place an O at the top-left corner of the grid.
-    res = env.step(np.array([0]), np.array([task.placement_action(0, 0, 0, 0)]))
+    # Place an O (block 2) at the top-left corner of the grid.
+    res = env.step(np.array([0]), np.array([task.placement_action(2, 0, 0, 0)]))
     built = np.zeros((4, 4), dtype=bool)
     built[:2, :2] = True
     np.testing.assert_array_equal(env.built[0].reshape(4, 4), built)
     inter, union = (built & target).sum(), (built | target).sum()
     assert res.reward[0] == pytest.approx(inter / union)
     # The same O again changes nothing (union of cells): zero reward.
-    res2 = env.step(np.array([0]), np.array([task.placement_action(0, 0, 0, 0)]))
+    res2 = env.step(np.array([0]), np.array([task.placement_action(2, 0, 0, 0)]))
     assert res2.reward[0] == 0.0 and res2.terminated[0]
     assert res2.info["matching_rate"][0] == pytest.approx(inter / union)
 
@@ -122,29 +156,36 @@ def test_action_decoding_and_masks():
     task = PatternTask(size=5, pieces_per_target=2, n_train_targets=2, n_heldout_targets=2)
     assert task.n_control_actions == 4 * 4 * 25
     env = task.make_control_env(1)
-    env.reset(np.array([0]), [(O, T, L, S)], [0])
+    env.reset(np.array([0]), [D], [0])
     mask = env.observe(np.array([0]))["mask"]
     assert mask.shape == (1, 1, 400) and mask.dtype == bool
     m = mask[0, 0].reshape(4, 4, 5, 5)  # block, rotation, row, col
-    assert m[0].sum() == 4 * 4 * 4  # an O fits at 4x4 positions in every rotation
-    for k, (h, w) in enumerate([(3, 2), (2, 3), (3, 2), (2, 3)]):  # L
-        assert m[2, k].sum() == (6 - h) * (6 - w)
-        assert m[2, k, 5 - h, 5 - w] and not m[2, k, 6 - h, 0] and not m[2, k, 0, 6 - w]
-    # Block 2 (L) turned once ("###/#..") with its top-left at row 3, column 1.
-    a = 2 * 100 + 1 * 25 + 3 * 5 + 1
-    assert a == task.placement_action(2, 1, 3, 1)
+    assert m[2].sum() == 4 * 4 * 4  # an O (block 2) fits at 4x4 positions in every rotation
+    for k, (h, w) in enumerate([(2, 3), (3, 2), (2, 3), (3, 2)]):  # L (block 0, "###/#..")
+        assert m[0, k].sum() == (6 - h) * (6 - w)
+        assert m[0, k, 5 - h, 5 - w] and not m[0, k, 6 - h, 0] and not m[0, k, 0, 6 - w]
+    # Block 0 (L) turned 3 times ("#../#../##.") with its top-left at row 2, column 1.
+    a = 0 * 100 + 3 * 25 + 2 * 5 + 1
+    assert a == task.placement_action(0, 3, 2, 1)
     env.step(np.array([0]), np.array([a]))
     expected = np.zeros((5, 5), dtype=bool)
-    expected[3, 1:4] = True
-    expected[4, 1] = True
+    expected[2:5, 1] = True
+    expected[4, 2] = True
     np.testing.assert_array_equal(env.built[0].reshape(5, 5), expected)
     with pytest.raises(ValueError, match="outside the grid"):
-        env.step(np.array([0]), np.array([task.placement_action(0, 0, 4, 4)]))
+        env.step(np.array([0]), np.array([task.placement_action(2, 0, 4, 4)]))
+    # Block 1 (T) turned once (".#/##/.#") with its top-left at row 0, column 2.
+    a = 1 * 100 + 1 * 25 + 0 * 5 + 2
+    assert a == task.placement_action(1, 1, 0, 2)
+    env.step(np.array([0]), np.array([a]))
+    expected[0:3, 3] = True
+    expected[1, 2] = True
+    np.testing.assert_array_equal(env.built[0].reshape(5, 5), expected)
 
 
 def test_observation_layout(task):
     env = task.make_control_env(2)
-    d = (O, T, L, S)
+    d = D
     env.reset(np.arange(2), [d, task.null_design()], [5, 64 + 7])
     obs = env.observe(np.arange(2))
     x = obs["x"]

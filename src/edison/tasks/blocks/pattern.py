@@ -6,6 +6,12 @@ its design (any block, any rotation, any position where it fits; placements are 
 return is the final matching rate, the intersection-over-union of what it built with the target.
 The generator design reaches a perfect match on every target; other designs may not.
 
+The env plays every design in canonical form (:func:`~.design.played_design`: each block in its
+canonical pose, the blocks in canonical order), so a control action's block and rotation refer to
+the design as played. Targets are drawn with the generator as named; the placements that built
+them are kept as placements of the played generator (:meth:`PatternTask.generator_design`), so
+replaying them through the env rebuilds the target.
+
 Targets come in two seeded pools: pool 0 for training and pool 1, disjoint from pool 0, held out
 for evaluation.
 
@@ -31,6 +37,7 @@ from edison.tasks.blocks.design import (
     check_reset_args,
     design_vector,
     group_slots,
+    played_design,
 )
 
 N_ROTATIONS = 4
@@ -98,6 +105,19 @@ def generate_target(
         f"could not fit {n_pieces} non-overlapping pieces on a {size}x{size} grid; "
         f"increase size or reduce pieces_per_target"
     )
+
+
+def played_placement(design: Sequence[int], placement: Placement) -> Placement:
+    """``placement`` of a block of ``design`` as the placement covering the same cells with the
+    design as the control env plays it (:func:`~.design.played_design`): the index of the block's
+    shape there and the rotation that turns its played pose into the same cells; row and column
+    stay (a normalised rotation of one shape covers the same bounding box)."""
+    b, k, r, c = placement
+    played = played_design(tuple(int(m) for m in design))  # type: ignore[arg-type]
+    turned = pieces.rotate(int(design[b]), k)
+    j = played.index(pieces.canonical(int(design[b])))
+    q = next(q for q in range(N_ROTATIONS) if pieces.rotate(played[j], q) == turned)
+    return (j, q, r, c)
 
 
 @lru_cache(maxsize=None)  # at most 36 blocks per grid size
@@ -291,14 +311,18 @@ class PatternTask(BlockDesignTask):
             arr.setflags(write=False)
 
     def _generate(self, pool: int, index: int) -> tuple[np.ndarray, tuple[Placement, ...]]:
-        return generate_target(
+        # Drawn with the generator as named (so the family does not depend on how the env plays
+        # it), kept as placements of the generator as played.
+        grid, placed = generate_target(
             self.size, self.pieces_per_target, self.generator_masks, (self.family_seed, pool, index)
         )
+        return grid, tuple(played_placement(self.generator_masks, p) for p in placed)
 
     # -- targets -------------------------------------------------------------------------------
     def generator_design(self) -> BlockDesign:
-        """The design the targets are made of (a perfect match is reachable with it)."""
-        return self.generator_masks  # type: ignore[return-value]
+        """The design the targets are made of, as the control env plays it (its canonical form;
+        a perfect match is reachable with it): :meth:`target_placements` index its blocks."""
+        return played_design(self.generator_masks)  # type: ignore[arg-type]
 
     def pool(self, suite: str) -> int:
         """The target pool a suite plays: 0 (training) or 1 (held-out)."""
@@ -313,12 +337,15 @@ class PatternTask(BlockDesignTask):
         return self.train_targets if self.pool(suite) == TRAIN_POOL else self.heldout_targets
 
     def target_placements(self, suite: str, index: int) -> tuple[Placement, ...]:
-        """The generator placements ``(block, rotation, row, column)`` that built target ``index``."""
+        """The placements ``(block, rotation, row, column)`` that built target ``index``, as
+        placements of :meth:`generator_design` (the generator as played): replayed through
+        :meth:`placement_action` they rebuild the target."""
         pl = self.train_placements if self.pool(suite) == TRAIN_POOL else self.heldout_placements
         return pl[index]
 
     def placement_action(self, block: int, rotation: int, row: int, col: int) -> int:
-        """The control action placing ``block`` turned ``rotation`` times with its top-left at (row, col)."""
+        """The control action placing ``block`` turned ``rotation`` times with its top-left at (row, col);
+        ``block`` and ``rotation`` refer to the design as played (:func:`~.design.played_design`)."""
         s = self.size
         return ((block * N_ROTATIONS + rotation) * s + row) * s + col
 
