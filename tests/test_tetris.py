@@ -7,7 +7,11 @@ from edison.tasks.blocks import pieces
 from edison.tasks.blocks.tetris import TetrisTask
 from edison.tasks.blocks.design import played_design
 
-O, T, L = pieces.SHAPES["O"], pieces.SHAPES["T"], pieces.SHAPES["L"]
+O, T = pieces.SHAPES["O"], pieces.SHAPES["T"]
+# The env plays each design canonically (played_design), so the hand-made cases state their blocks
+# in the pose and order they are played in: O and T are canonical as drawn, the L's canonical pose
+# is "###/#.." (its drawing in pieces.SHAPES, "#../#../##.", is this L turned 3 times).
+L = pieces.canonical(pieces.SHAPES["L"])
 
 
 # -- a scalar reference for one board ---------------------------------------------------------
@@ -136,8 +140,15 @@ def test_matches_reference(width, height, max_placements):
 def make_env(width, height, block, max_placements=128, n=1):
     task = TetrisTask(width=width, height=height, max_placements=max_placements)
     env = task.make_control_env(n)
-    env.reset(np.arange(n), [(block,) * 4] * n, list(range(n)))
+    design = (block,) * 4
+    assert played_design(design) == design  # the expectations are on the blocks as played
+    env.reset(np.arange(n), [design] * n, list(range(n)))
     return task, env
+
+
+def test_l_constant_is_the_played_pose():
+    assert pieces.to_rows(L) == ["###", "#..", "..."]
+    assert pieces.rotate(L, 3) == pieces.normalise(pieces.SHAPES["L"])
 
 
 def test_single_line_clear():
@@ -162,11 +173,12 @@ def test_double_line_clear():
 
 
 def test_clear_shifts_rows_above_down():
-    # L rot 0 at column 0 on a 3-wide board: rows 0 ("##."), 1 ("#..") and 2 ("#..").
+    # L turned 3 times ("#../#../##.") at column 0 on a 3-wide board: rows 0 ("##."), 1 ("#..")
+    # and 2 ("#..").
     _, env = make_env(3, 8, L)
-    env.step(np.array([0]), np.array([0]))
-    # An L turned 3 times ("..#/###") at column 0 rests on the column-0 stack (row 3) and fills it.
-    res = env.step(np.array([0]), np.array([3 * 3 + 0]))
+    env.step(np.array([0]), np.array([3 * 3 + 0]))
+    # An L turned twice ("..#/###") at column 0 rests on the column-0 stack (row 3) and fills it.
+    res = env.step(np.array([0]), np.array([2 * 3 + 0]))
     assert res.info["lines_cleared"][0] == 1
     b = env.board[0]
     # Row 3 was full and cleared; its overhang cell (row 4, column 2) moved down to row 3.
@@ -214,11 +226,11 @@ def test_truncation_after_max_placements_gives_max_return():
 
 def test_rotations_of_l_land_as_expected():
     width, height = 6, 6
-    expected = {  # (row from the bottom, col) of the L turned k times, dropped at column 1
-        0: {(0, 1), (0, 2), (1, 1), (2, 1)},
-        1: {(0, 1), (1, 1), (1, 2), (1, 3)},
-        2: {(2, 1), (2, 2), (1, 2), (0, 2)},
-        3: {(0, 1), (0, 2), (0, 3), (1, 3)},
+    expected = {  # (row from the bottom, col) of the L ("###/#..") turned k times, dropped at column 1
+        0: {(0, 1), (1, 1), (1, 2), (1, 3)},  # ###/#..
+        1: {(2, 1), (2, 2), (1, 2), (0, 2)},  # ##/.#/.#
+        2: {(0, 1), (0, 2), (0, 3), (1, 3)},  # ..#/###
+        3: {(0, 1), (0, 2), (1, 1), (2, 1)},  # #./#./##
     }
     for k, cells in expected.items():
         _, env = make_env(width, height, L)
@@ -228,12 +240,14 @@ def test_rotations_of_l_land_as_expected():
 
 
 def test_overhang_leaves_hole():
-    # L rot 2 ("##/.#/.#") at column 0 hangs over column 0; an O at column 0 lands on top of it.
+    # L turned once ("##/.#/.#") at column 0 hangs over column 0; an O at column 0 lands on top of it.
     task = TetrisTask(width=6, height=10)
     env = task.make_control_env(1)
     seed = next(s for s in range(100) if list(np.random.default_rng(s).integers(0, 4, size=2)) == [0, 1])
-    env.reset(np.array([0]), [(L, O, O, O)], [seed])
-    env.step(np.array([0]), np.array([2 * 6 + 0]))
+    d = (L, O, O, O)
+    assert played_design(d) == d  # block 0 is the L, as played
+    env.reset(np.array([0]), [d], [seed])
+    env.step(np.array([0]), np.array([1 * 6 + 0]))
     env.step(np.array([0]), np.array([0]))
     b = env.board[0]
     assert not b[0, 0] and not b[1, 0]  # the holes stay empty
@@ -246,7 +260,7 @@ def test_masks_follow_rotated_width():
     mask = env.observe(np.array([0]))["mask"]
     assert mask.shape == (1, 1, 40) and mask.dtype == bool
     m = mask[0, 0].reshape(4, 10)
-    for k, w in enumerate([2, 3, 2, 3]):
+    for k, w in enumerate([3, 2, 3, 2]):  # the L "###/#..", turned k times
         np.testing.assert_array_equal(m[k], np.arange(10) + w <= 10)
     _, env = make_env(10, 20, O)
     m = env.observe(np.array([0]))["mask"][0, 0].reshape(4, 10)
@@ -259,9 +273,11 @@ def test_masks_follow_rotated_width():
 
 def test_piece_sequence_and_observation_layout():
     task = TetrisTask(width=5, height=6, max_placements=10)
-    d = (O, T, L, pieces.SHAPES["S"])
+    d = (L, T, O, pieces.SHAPES["S"])
+    assert played_design(d) == d  # observed as given
     env = task.make_control_env(2)
-    env.reset(np.arange(2), [d, d], [11, 12])
+    # Slot 1 gets the same blocks in another order and pose: it is observed as played, too.
+    env.reset(np.arange(2), [d, (O, T, pieces.SHAPES["L"], pieces.SHAPES["S"])], [11, 12])
     seq = np.random.default_rng(11).integers(0, 4, size=10)
     np.testing.assert_array_equal(env.seq[0], seq)
     obs = env.observe(np.array([0]))
@@ -272,6 +288,10 @@ def test_piece_sequence_and_observation_layout():
     np.testing.assert_array_equal(x[39:48], pieces.cell_vector(d[p]))
     np.testing.assert_array_equal(x[48:84], np.concatenate([pieces.cell_vector(b) for b in d]))
     assert x[84] == 0.0
+    x1 = env.observe(np.array([1]))["x"][0]
+    p1 = np.random.default_rng(12).integers(0, 4, size=10)[0]
+    np.testing.assert_array_equal(x1[39:48], pieces.cell_vector(d[p1]))
+    np.testing.assert_array_equal(x1[48:84], x[48:84])
 
 
 def test_argument_validation_and_suites():
