@@ -15,6 +15,7 @@ from edison.core.rollout import run_episodes
 from edison.core.task import ControlEnv, RenderError, make_task
 from edison.core.trainer import Trainer, train
 from edison.show import show_run
+from edison.tasks.blocks.design import played_design
 from edison.tasks.blocks.draw import BOARD_COLOURS, PATTERN_COLOURS
 from edison.tasks.robots import body as rb
 from jumper import JumperEnv, JumperTask
@@ -251,7 +252,8 @@ def colour_index(cells, colours):
 def test_tetris_frame_shows_the_board_and_the_piece_just_placed():
     task = make_task("tetris", height=8)
     design = task.design_from_json(TETROMINOES)
-    picture = task.render_design(design)
+    assert played_design(design) != design  # the frame shows the design as played, not as given
+    picture = task.render_design(played_design(design))
     env = task.make_control_env(2)
     env.reset([0, 1], [design, design], [3, 4])
     empty = env.render(0)
