@@ -27,11 +27,11 @@ import numpy as np
 
 import edison.tasks  # noqa: F401
 from edison.core.evaluate import Evaluator
-from edison.core.trainer import Trainer
+from edison import training
 
 
 def inspect(run: Path, episodes: int) -> dict:
-    t = Trainer.resume(run)
+    t = training.resume(run)
     summary = json.loads((run / "summary.json").read_text())
     task = t.task
     best = t.ranked[0].design

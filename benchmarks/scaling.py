@@ -29,7 +29,7 @@ import numpy as np
 import edison.tasks  # noqa: F401
 from edison.config import resolve
 from edison.core.task import make_task
-from edison.core.trainer import Trainer
+from edison import training
 from throughput import timed_iterations  # benchmarks/ is the script's folder
 
 
@@ -38,7 +38,7 @@ def measure(task_name: str, overrides: list[str], workers: int, backend: str, it
     task = make_task(task_name)
     cfg = resolve(task.train_defaults, {"task": task_name, "steps": 10**9, "workers": workers}, overrides)
     with tempfile.TemporaryDirectory() as tmp:
-        tr = Trainer(cfg, tmp, task=task, backend=backend, ray_address=address)
+        tr = training.start(cfg, tmp, task=task, backend=backend, ray_address=address)
         try:
             timed_iterations(tr, 1)  # warms up (worker start, model cache)
             samples, trains, _, _ = timed_iterations(tr, iterations)

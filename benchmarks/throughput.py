@@ -35,6 +35,7 @@ import edison.tasks  # noqa: F401
 from edison.config import resolve
 from edison.core.task import make_task
 from edison.core.checkpoint import list_checkpoints, load_checkpoint
+from edison import training
 from edison.core.trainer import Trainer
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -126,7 +127,7 @@ def main() -> None:
     start = None
     if args.from_run:
         start = load_checkpoint(list_checkpoints(args.from_run)[-1])
-        base = Trainer.read_config(args.from_run).to_json()
+        base = training.read_config(args.from_run).to_json()
         base.pop("workers", None)  # the measurement's own, like batch_size and num_envs
         args.task = base["task"]
         task = make_task(args.task, **base["task_args"])
@@ -136,7 +137,7 @@ def main() -> None:
         cfg = resolve(task.train_defaults, {"task": args.task, "steps": 10**9}, args.set)
         if cfg.task_args:  # --set task.KEY=VALUE: measure the task the config names
             task = make_task(args.task, **cfg.task_args)
-    tr = Trainer(cfg, "/tmp/edison-throughput", task=task)
+    tr = training.start(cfg, "/tmp/edison-throughput", task=task)
     cfg = tr.cfg  # "auto" sizes resolved for this machine
     if start is not None:
         tr.learner.load(start["policy"], start["optimizer"])

@@ -120,7 +120,7 @@ register_task("jumper", JumperTask)
 
 def main() -> None:
     from edison.config import resolve
-    from edison.core.trainer import train
+    from edison.training import train
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=30_000)

@@ -107,7 +107,7 @@ def test_the_empty_null_design_round_trips_but_is_never_played_or_ranked():
 
 def test_an_unplayable_null_design_never_enters_the_buffer(tmp_path):
     from edison.config import resolve
-    from edison.core.trainer import Trainer
+    from edison import training
     from edison.core.workers import make_scheduler
 
     build = TetrisTask(width=5, height=8, max_placements=16)
@@ -120,6 +120,6 @@ def test_an_unplayable_null_design_never_enters_the_buffer(tmp_path):
     assert start == build.null_design()  # nothing to reuse yet: the null design, whichever arm
     moves = TetrisTask(null_blocks=("T",) * 4, design_steps=1)
     assert [e.design for e in make_scheduler(cfg, moves).buffer.entries] == [moves.null_design()]
-    t = Trainer(cfg, tmp_path / "r", task=build)
+    t = training.start(cfg, tmp_path / "r", task=build)
     t.run()
     assert len(t.buffer) > 0 and all(build.is_finished(e.design) for e in t.buffer.entries)

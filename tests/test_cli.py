@@ -52,7 +52,9 @@ def test_resume_of_a_finished_run_changes_no_metrics(run_dir):
 
 
 def test_cli_resume_is_exact(tmp_path, run_dir):
-    from edison.core.trainer import TIMING_COLUMNS, Trainer
+    from edison import training
+    from edison.core.trainer import TIMING_COLUMNS
+    from interrupt import run_until
     from edison.config import Config
     import csv
 
@@ -60,7 +62,7 @@ def test_cli_resume_is_exact(tmp_path, run_dir):
     part = tmp_path / "part"
     import edison.tasks  # noqa: F401
 
-    Trainer(cfg, part).run(stop_after=1)
+    run_until(training.start(cfg, part), 1)
     assert main(["train", "--resume", str(part), "--quiet"]) == 0
 
     def rows(d):

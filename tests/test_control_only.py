@@ -14,7 +14,9 @@ import edison.tasks  # noqa: F401  (registers the built-in tasks)
 from edison.cli import main
 from edison.config import Config
 from edison.core.checkpoint import list_checkpoints, load_checkpoint
-from edison.core.trainer import TIMING_COLUMNS, Trainer
+from edison import training
+from edison.core.trainer import TIMING_COLUMNS
+from interrupt import run_until
 
 TETRIS = ["--steps", "3000", "--set", "batch_size=500", "--set", "minibatch=250", "--set", "epochs=2",
           "--set", "hidden=[32,32]", "--set", "eval_episodes=2", "--set", "top_k=2", "--set", "num_envs=8",
@@ -41,7 +43,7 @@ def design_params(policy, stages) -> dict[str, torch.Tensor]:
 def check_control_only(run: Path, design_json, design_stages):
     cfg = Config.from_json(json.loads((run / "config.json").read_text()))
     assert cfg.design == design_json  # the design is part of the run's config
-    fresh = Trainer(cfg, run / "fresh")  # the policy as it was before training (same seed)
+    fresh = training.start(cfg, run / "fresh")  # the policy as it was before training (same seed)
     before = design_params(fresh.policy, design_stages)
     assert before and all(any(f".{s}." in f".{k}." for s in design_stages) for k in before)
     state = load_checkpoint(list_checkpoints(run)[-1])
@@ -79,7 +81,7 @@ def test_tetris_control_only_on_a_design_file(tmp_path):
     assert main(["train", "--task", "tetris", "--design", str(design), "--out", str(run), *TETRIS]) == 0
     cfg = check_control_only(run, OOOT, ["design"])
     # no design steps: every collected step is a control step, every trajectory that design
-    t = Trainer(cfg, tmp_path / "probe")
+    t = training.start(cfg, tmp_path / "probe")
     b = t.sample()
     assert b.stages == ("control",) and len(b.stage_actions["control"]) == b.env_steps == len(b.rewards)
     assert {tr.key for tr in b.trajectories} == {t.task.design_key(t.task.design_from_json(OOOT))}
@@ -87,7 +89,7 @@ def test_tetris_control_only_on_a_design_file(tmp_path):
     t.close()
     # an interrupted run resumed from its checkpoint ends as the uninterrupted one
     part = tmp_path / "part"
-    Trainer(cfg, part).run(stop_after=2)
+    run_until(training.start(cfg, part), 2)
     assert main(["train", "--resume", str(part), "--quiet"]) == 0
     assert rows(part) == rows(run)
     assert json.loads((part / "config.json").read_text())["design"] == OOOT
@@ -96,7 +98,7 @@ def test_tetris_control_only_on_a_design_file(tmp_path):
 def test_python_api_takes_a_design(tmp_path):
     from edison.config import resolve
     from edison.core.task import make_task
-    from edison.core.trainer import train
+    from edison.training import train
 
     task = make_task("tetris", height=8)
     cfg = resolve(task.train_defaults, {"task": "tetris", "task_args": {"height": 8}, "steps": 1000,
@@ -139,6 +141,6 @@ def test_locomotion2d_control_only(tmp_path):
     cfg = check_control_only(run, best, ["skeleton", "attribute"])
     assert json.loads((run / "summary.json").read_text())["env_steps"] >= 3000
     part = tmp_path / "part"
-    Trainer(cfg, part).run(stop_after=2)
+    run_until(training.start(cfg, part), 2)
     assert main(["train", "--resume", str(part), "--quiet"]) == 0
     assert rows(part) == rows(run)

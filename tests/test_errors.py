@@ -181,10 +181,10 @@ def test_checkpoint_of_another_network_names_the_parameter(made_run, tmp_path):
     import edison.tasks  # noqa: F401
     from edison.core.checkpoint import CheckpointError
     from edison.core.task import make_task
-    from edison.core.trainer import Trainer
+    from edison import training
 
     with pytest.raises(CheckpointError) as info:
-        Trainer.resume(made_run, task=make_task("tetris", height=12))  # a board of another size
+        training.resume(made_run, task=make_task("tetris", height=12))  # a board of another size
     msg = str(info.value)
     assert "\n" not in msg and "shape" in msg and "another network" in msg
     assert "'" in msg  # the parameter, by name
@@ -279,7 +279,7 @@ def test_an_extended_run_differs_from_one_run_only_by_the_shorter_runs_final_eva
 def test_api_train_refuses_a_folder_with_another_run(made_run, tmp_path):
     from edison.config import Config
     from edison.core.runfolder import FolderError
-    from edison.core.trainer import train
+    from edison.training import train
 
     other = tmp_path / "other"
     shutil.copytree(made_run, other)

@@ -5,7 +5,7 @@ import pytest
 import edison.tasks  # noqa: F401
 from edison.config import resolve
 from edison.core.task import make_task
-from edison.core.trainer import train
+from edison.training import train
 
 pytestmark = pytest.mark.slow
 

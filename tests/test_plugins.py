@@ -15,7 +15,8 @@ import pytest
 
 from edison.config import ConfigError, resolve
 from edison.core.task import make_task, register_task, task_names
-from edison.core.trainer import TIMING_COLUMNS, Trainer
+from edison import training
+from edison.core.trainer import TIMING_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ["--set", "batch_size=400", "--set", "minibatch=200", "--set", "epochs=1", "--set", "hidden=[16,16]",
@@ -103,20 +104,20 @@ def test_workers_refuse_a_task_they_would_build_differently(tmp_path):
     # Registered in this process only: worker processes could not find it.
     cfg = resolve({}, {"task": "jumper-local", "steps": 400, "workers": 2, **small})
     with pytest.raises(ConfigError, match="registered in this process only"):
-        Trainer(cfg, tmp_path / "a", task=JumperTask())
+        training.start(cfg, tmp_path / "a", task=JumperTask())
     assert not (tmp_path / "a").exists()
     # The same task inline is fine: the workers use the object itself.
-    Trainer(cfg, tmp_path / "b", task=JumperTask(), backend="inline")
+    training.start(cfg, tmp_path / "b", task=JumperTask(), backend="inline")
     # By import path, but the object has other settings than its task_args say.
     cfg = resolve({}, {"task": "jumper:JumperTask", "steps": 400, "workers": 2, **small})
     sys.path.insert(0, str(ROOT / "examples"))
     try:
         with pytest.raises(ConfigError, match="goal=8 here, 12 there"):
-            Trainer(cfg, tmp_path / "c", task=JumperTask(goal=8))
-        Trainer(resolve({}, {"task": "jumper:JumperTask", "steps": 400, "workers": 2, "task_args": {"goal": 8},
+            training.start(cfg, tmp_path / "c", task=JumperTask(goal=8))
+        training.start(resolve({}, {"task": "jumper:JumperTask", "steps": 400, "workers": 2, "task_args": {"goal": 8},
                              **small}), tmp_path / "d", task=JumperTask(goal=8))
         with pytest.raises(ConfigError, match="would build a TetrisTask"):
-            Trainer(resolve({}, {"task": "tetris", "steps": 400, "workers": 2, **small}), tmp_path / "e",
+            training.start(resolve({}, {"task": "tetris", "steps": 400, "workers": 2, **small}), tmp_path / "e",
                     task=JumperTask())
     finally:
         sys.path.remove(str(ROOT / "examples"))

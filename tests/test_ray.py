@@ -21,8 +21,9 @@ import pytest
 import edison.tasks  # noqa: F401
 from edison.config import resolve
 from edison.core.task import make_task
-from edison.core.trainer import TIMING_COLUMNS, Trainer
-from edison.core.workers import InlineSampler, Snapshot, shard_sizes
+from edison import training
+from edison.core.trainer import TIMING_COLUMNS
+from edison.core.workers import InlineSampler, Snapshot, WorkerSettings, shard_sizes
 
 import ray  # the ray extra is part of the test setup (scripts/setup.sh): a missing Ray fails here
 
@@ -86,12 +87,12 @@ def test_a_killed_ray_worker_is_replaced_and_its_shard_collected_again(cluster, 
 
     c = resolve(make_task("tetris").train_defaults,
                 {"task": "tetris", "steps": 3000, "batch_size": 40000, "hidden": [32, 32], "num_envs": 8, "workers": 2})
-    t = Trainer(c, tmp_path / "r")
+    t = training.start(c, tmp_path / "r")
     snap = Snapshot(1, t.policy.state_dict(), t.buffer.state_dict(t.task.design_to_json), t.bandits.state_dict())
     sizes = shard_sizes(c.batch_size, 2)
-    with InlineSampler(c.to_json(), 2, t.task) as inline:
+    with InlineSampler(WorkerSettings.of(c), 2, t.task) as inline:
         expected = inline.collect(snap, sizes)
-    sampler = RaySampler(c.to_json(), 2, cluster)
+    sampler = RaySampler(WorkerSettings.of(c), 2, cluster)
     try:
         victim = sampler.pids()[0]
         killer = threading.Timer(0.5, os.kill, (victim, signal.SIGKILL))

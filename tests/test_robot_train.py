@@ -9,7 +9,10 @@ import pytest
 import edison.tasks  # noqa: F401
 from edison.config import resolve
 from edison.core.task import make_task
-from edison.core.trainer import TIMING_COLUMNS, Trainer, train
+from edison import training
+from edison.core.trainer import TIMING_COLUMNS
+from edison.training import train
+from interrupt import run_until
 
 TINY = {"steps": 400, "batch_size": 200, "num_envs": 4, "minibatch": 100, "epochs": 1, "eval_episodes": 1,
         "top_k": 2, "checkpoint_every": 1, "workers": 1, "torch_threads": 1}  # not "auto": the same run everywhere
@@ -46,8 +49,8 @@ def test_robot_run_is_deterministic_and_resumes_exactly(tmp_path):
     train(cfg, tmp_path / "a", task=task)
     train(cfg, tmp_path / "b", task=make_task("locomotion2d", **TASK_ARGS))
     assert rows(tmp_path / "a") == rows(tmp_path / "b")
-    Trainer(cfg, tmp_path / "c", task=make_task("locomotion2d", **TASK_ARGS)).run(stop_after=1)
-    Trainer.resume(tmp_path / "c", task=make_task("locomotion2d", **TASK_ARGS)).run()
+    run_until(training.start(cfg, tmp_path / "c", task=make_task("locomotion2d", **TASK_ARGS)), 1)
+    training.resume(tmp_path / "c", task=make_task("locomotion2d", **TASK_ARGS)).run()
     assert rows(tmp_path / "c") == rows(tmp_path / "a")
 
 
@@ -56,6 +59,6 @@ def test_a_separate_learner_copy_gives_the_default_robot_run(tmp_path):
     gets them before each update and ships its weights back after: the same run, digit for digit."""
     task, cfg = config("locomotion2d", seed=4, steps=600, epochs=2)
     train(cfg, tmp_path / "a", task=task)
-    Trainer(cfg, tmp_path / "b", task=make_task("locomotion2d", **TASK_ARGS), separate_learner=True).run(stop_after=1)
-    Trainer.resume(tmp_path / "b", task=make_task("locomotion2d", **TASK_ARGS), separate_learner=True).run()
+    run_until(training.start(cfg, tmp_path / "b", task=make_task("locomotion2d", **TASK_ARGS), separate_learner=True), 1)
+    training.resume(tmp_path / "b", task=make_task("locomotion2d", **TASK_ARGS), separate_learner=True).run()
     assert rows(tmp_path / "b") == rows(tmp_path / "a")

@@ -282,7 +282,7 @@ def test_export_under_a_file_says_the_parent_is_a_file(robot_design_run, tmp_pat
 # -- the best designs are replaced as a complete set ---------------------------------------------------
 def test_a_failed_render_leaves_the_previous_complete_set_of_designs(old_run):
     import edison.tasks  # noqa: F401
-    from edison.core.trainer import Trainer
+    from edison import training
     from edison.tasks.blocks import TetrisTask
 
     class SecondRenderFails(TetrisTask):
@@ -295,7 +295,7 @@ def test_a_failed_render_leaves_the_previous_complete_set_of_designs(old_run):
             return super().render_design(design)
 
     designs = old_run / "designs"
-    trainer = Trainer.resume(old_run, task=SecondRenderFails(height=8))
+    trainer = training.resume(old_run, task=SecondRenderFails(height=8))
     assert len(trainer.ranked) == 3 and (designs / "best_3.png").is_file()
     before = snapshot(designs)
     trainer.ranked = trainer.ranked[::-1]  # a new order: every best_k would change

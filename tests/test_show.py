@@ -12,7 +12,8 @@ import edison.tasks  # noqa: F401
 from edison.config import Config, resolve
 from edison.core.rollout import run_episodes
 from edison.core.task import make_task
-from edison.core.trainer import Trainer, train
+from edison.runs import load_run
+from edison.training import train
 from edison.show import show_run
 from jumper import JumperTask
 
@@ -35,8 +36,8 @@ def png(path):
 
 
 def replay(run, task, result, seed):
-    """The best design's return from an independently resumed policy through run_episodes."""
-    trainer = Trainer.resume(run, task=task)
+    """The best design's return from an independently loaded policy through run_episodes."""
+    trainer = load_run(run, task=task)
     design = task.design_from_json(result["designs"][0]["design"])
     env = task.make_control_env(1, result["suite"])
     return float(run_episodes(task, env, trainer.policy, [design], [seed])[0])

@@ -9,7 +9,10 @@ import torch
 
 from edison.config import resolve
 from edison.core.checkpoint import CheckpointError, list_checkpoints
-from edison.core.trainer import TIMING_COLUMNS, Trainer, train
+from edison import training
+from edison.core.trainer import TIMING_COLUMNS
+from edison.training import train
+from interrupt import run_until
 from jumper import JumperTask
 
 SMALL = {"steps": 6000, "batch_size": 1000, "minibatch": 250, "epochs": 3, "hidden": [32, 32],
@@ -44,9 +47,9 @@ def test_resume_at_any_checkpoint_is_exact(tmp_path):
     assert n >= 5
     for stop in (1, 3, n - 1):
         run = tmp_path / f"stop{stop}"
-        assert Trainer(cfg(seed=1), run, task=JumperTask()).run(stop_after=stop) is None
+        assert run_until(training.start(cfg(seed=1), run, task=JumperTask()), stop) is None
         assert len(rows(run)) == stop and not (run / "summary.json").exists()
-        resumed = Trainer.resume(run, task=JumperTask()).run()
+        resumed = training.resume(run, task=JumperTask()).run()
         assert rows(run) == expect, f"resume after iteration {stop} diverged"
         assert resumed["eval_return"] == summary["eval_return"]
         assert resumed["top1_return"] == summary["top1_return"]
@@ -58,30 +61,30 @@ def test_resume_from_an_older_checkpoint_replays_the_same_run(tmp_path):
     train(cfg(seed=2), run, task=JumperTask())
     expect = rows(run)
     older = list_checkpoints(run)[1]
-    Trainer.resume(run, checkpoint=older, task=JumperTask()).run()
+    training.resume(run, checkpoint=older, task=JumperTask()).run()
     assert rows(run) == expect
 
 
 def test_corrupt_newest_checkpoint_is_reported_and_the_previous_one_still_works(tmp_path):
     run = tmp_path / "r"
-    Trainer(cfg(seed=5), run, task=JumperTask()).run(stop_after=3)
+    run_until(training.start(cfg(seed=5), run, task=JumperTask()), 3)
     ckpts = list_checkpoints(run)
     newest = ckpts[-1]
     data = newest.read_bytes()
     newest.write_bytes(data[: len(data) // 2])  # a torn file (as if not written atomically)
     with pytest.raises(CheckpointError, match="corrupt"):
-        Trainer.resume(run, task=JumperTask())
+        training.resume(run, task=JumperTask())
     assert newest.read_bytes() == data[: len(data) // 2]  # the failed resume changed nothing
-    t = Trainer.resume(run, checkpoint=ckpts[-2], task=JumperTask())
+    t = training.resume(run, checkpoint=ckpts[-2], task=JumperTask())
     assert t.iteration == 2
 
 
 def test_interrupted_checkpoint_write_leaves_the_previous_checkpoint(tmp_path):
     run = tmp_path / "r"
-    Trainer(cfg(seed=5), run, task=JumperTask()).run(stop_after=2)
+    run_until(training.start(cfg(seed=5), run, task=JumperTask()), 2)
     # A crash during a write leaves only a temporary sibling, never a half-written checkpoint.
     (run / "checkpoints" / ".ckpt_000003.pt.tmp999").write_bytes(b"partial")
-    t = Trainer.resume(run, task=JumperTask())
+    t = training.resume(run, task=JumperTask())
     assert t.iteration == 2
 
 
@@ -145,7 +148,7 @@ def test_tasks_can_name_several_design_stages(tmp_path):
 
     task = TwoStageJumper()
     assert task_stages(task) == ("design", "refine", "control")
-    t = Trainer(cfg(seed=0), tmp_path / "x", task=task)
+    t = training.start(cfg(seed=0), tmp_path / "x", task=task)
     b = collect(task, task.make_control_env(4, "train"), t.policy, t.scheduler, 200, np.random.default_rng(0),
                 torch.Generator().manual_seed(0))
     n_traj = len(b.trajectories)
@@ -155,17 +158,17 @@ def test_tasks_can_name_several_design_stages(tmp_path):
     full = tmp_path / "full"
     train(cfg(seed=0), full, task=TwoStageJumper())
     part = tmp_path / "part"
-    Trainer(cfg(seed=0), part, task=TwoStageJumper()).run(stop_after=2)
-    Trainer.resume(part, task=TwoStageJumper()).run()
+    run_until(training.start(cfg(seed=0), part, task=TwoStageJumper()), 2)
+    training.resume(part, task=TwoStageJumper()).run()
     assert rows(part) == rows(full)
     old = t.policy.actors["refine"][0].weight.detach().clone()
-    assert not (Trainer.resume(full, task=TwoStageJumper()).policy.actors["refine"][0].weight == old).all()
+    assert not (training.resume(full, task=TwoStageJumper()).policy.actors["refine"][0].weight == old).all()
 
 
 def test_free_slots_start_trajectories_together(tmp_path):
     from edison.core.rollout import collect
 
-    t = Trainer(cfg(seed=0, num_envs=8), tmp_path / "x", task=JumperTask())
+    t = training.start(cfg(seed=0, num_envs=8), tmp_path / "x", task=JumperTask())
     sizes = []
     act = t.policy.act
 
@@ -212,7 +215,7 @@ def test_values_are_the_critic_of_each_observation_and_truncations_bootstrap(tmp
     truncated episode's last transition bootstraps from its final observation's value."""
     from edison.core.rollout import collect
 
-    t = Trainer(cfg(seed=0, num_envs=8), tmp_path / "x", task=JumperTask(max_steps=3))  # most episodes truncate
+    t = training.start(cfg(seed=0, num_envs=8), tmp_path / "x", task=JumperTask(max_steps=3))  # most episodes truncate
     env = RecordingEnv(t.task.make_control_env(8, "train"))
     b = collect(t.task, env, t.policy, t.scheduler, 600, np.random.default_rng(0), torch.Generator().manual_seed(0))
     picks = np.random.default_rng(1).choice(len(b.values), size=40, replace=False)
@@ -234,7 +237,7 @@ def test_resume_takes_checkpoints_from_before_a_setting_existed_but_not_other_co
     import json
 
     run = tmp_path / "r"
-    Trainer(cfg(seed=0), run, task=JumperTask()).run(stop_after=1)
+    run_until(training.start(cfg(seed=0), run, task=JumperTask()), 1)
     ck = list_checkpoints(run)[-1]
     state = torch.load(ck, weights_only=True)
     del state["config"]["workers"]  # written before the setting existed: its default applies
@@ -242,17 +245,17 @@ def test_resume_takes_checkpoints_from_before_a_setting_existed_but_not_other_co
     on_disk = json.loads((run / "config.json").read_text())
     del on_disk["workers"]
     (run / "config.json").write_text(json.dumps(on_disk))
-    assert Trainer.resume(run, task=JumperTask()).iteration == 1
+    assert training.resume(run, task=JumperTask()).iteration == 1
     state["config"]["seed"] = 1
     torch.save(state, ck)
     with pytest.raises(CheckpointError, match="different config"):
-        Trainer.resume(run, task=JumperTask())
+        training.resume(run, task=JumperTask())
 
 
 def test_reevaluation_scores_are_deterministic_returns_and_rank_the_best_designs(tmp_path):
     from edison.core.rollout import run_episodes
 
-    t = Trainer(cfg(seed=0, reeval_top=6, reeval_episodes=2, top_k=3), tmp_path / "x", task=JumperTask())
+    t = training.start(cfg(seed=0, reeval_top=6, reeval_episodes=2, top_k=3), tmp_path / "x", task=JumperTask())
     designs = [1, 2, 3, 4, 5, 6]
     for d, v in zip(designs, [6.0, 5.0, 4.0, 3.0, 2.0, 1.0]):  # values that say nothing of the designs
         t.buffer.insert(d, v)
@@ -288,7 +291,7 @@ def test_reeval_every_sets_the_rounds_and_zero_turns_it_off(tmp_path):
     train(cfg(seed=0, reeval_every=0), tmp_path / "off", task=JumperTask())
     off = rows(tmp_path / "off")
     assert all(int(x["reeval_steps"]) == 0 for x in off)
-    assert Trainer(cfg(reeval_every=0), tmp_path / "y", task=JumperTask()).evaluator.rank_by == "value"
+    assert training.start(cfg(reeval_every=0), tmp_path / "y", task=JumperTask()).evaluator.rank_by == "value"
     for x in r:  # the diversity columns
         assert 0 < float(x["distinct_share"]) <= 1 and 1 <= float(x["buffer_effective"]) <= float(x["buffer_size"])
 
@@ -297,7 +300,7 @@ def test_a_separate_learner_copy_gives_the_default_run_to_the_last_digit(tmp_pat
     """The device path (a learner copy of the policy and Adam, batches moved to it, weights shipped
     back) run on the CPU: the same metrics, checkpoints and designs as the default."""
     train(cfg(seed=5), tmp_path / "default", task=JumperTask())
-    tr = Trainer(cfg(seed=5, learner_device="cpu"), tmp_path / "copy", task=JumperTask(), separate_learner=True)
+    tr = training.start(cfg(seed=5, learner_device="cpu"), tmp_path / "copy", task=JumperTask(), separate_learner=True)
     assert tr.learner.separate and tr.learner.policy is not tr.policy
     tr.run()
     assert rows(tmp_path / "copy") == rows(tmp_path / "default")
@@ -314,12 +317,12 @@ def test_a_run_resumes_across_learners(tmp_path):
     full = tmp_path / "full"
     train(cfg(seed=6), full, task=JumperTask())
     run = tmp_path / "r"
-    Trainer(cfg(seed=6), run, task=JumperTask(), separate_learner=True).run(stop_after=2)
-    Trainer.resume(run, task=JumperTask(), learner_device="cpu").run()  # and back to the default learner
+    run_until(training.start(cfg(seed=6), run, task=JumperTask(), separate_learner=True), 2)
+    training.resume(run, task=JumperTask(), learner_device="cpu").run()  # and back to the default learner
     assert rows(run) == rows(full)
     run2 = tmp_path / "r2"
-    Trainer(cfg(seed=6), run2, task=JumperTask()).run(stop_after=2)
-    Trainer.resume(run2, task=JumperTask(), separate_learner=True).run()
+    run_until(training.start(cfg(seed=6), run2, task=JumperTask()), 2)
+    training.resume(run2, task=JumperTask(), separate_learner=True).run()
     assert rows(run2) == rows(full)
 
 
@@ -342,23 +345,21 @@ def test_auto_sizes_are_written_as_numbers_and_resume_with_them(tmp_path, monkey
 
     monkeypatch.setattr(config_module, "available_cores", lambda: 1)
     run = tmp_path / "r"
-    Trainer(cfg(seed=7, workers="auto", torch_threads="auto"), run, task=JumperTask()).run(stop_after=1)
+    run_until(training.start(cfg(seed=7, workers="auto", torch_threads="auto"), run, task=JumperTask()), 1)
     on_disk = json.loads((run / "config.json").read_text())
     assert (on_disk["workers"], on_disk["torch_threads"]) == (1, 1)
     monkeypatch.setattr(config_module, "available_cores", lambda: 64)  # another machine: the run keeps its numbers
-    tr = Trainer.resume(run, task=JumperTask())
+    tr = training.resume(run, task=JumperTask())
     assert (tr.cfg.workers, tr.cfg.torch_threads) == (1, 1)
 
 
 def test_the_log_and_progress_line_give_the_time_left(tmp_path):
-    from edison.core.trainer import format_duration
+    from edison.core.runlog import eta, format_duration, postfix
 
     assert [format_duration(s) for s in (0.4, 42, 425, 11520, 187200)] == ["0s", "42s", "7m05s", "3h12m", "2d04h"]
-    tr = Trainer(cfg(seed=8, steps=2000), tmp_path / "r", task=JumperTask())
-    tr.env_steps = 500
-    assert tr._eta(500, 10.0) == 30.0  # 1500 steps left at 50 steps/s
-    assert "eta 30s" in tr._postfix({"train_return": 1.0, "p": 0.5}, 30.0)
-    tr.env_steps = 0
+    assert eta(2000, 500, 500, 10.0) == 30.0  # 1500 steps left at 50 steps/s
+    assert "eta 30s" in postfix({"train_return": 1.0, "p": 0.5}, 30.0)
+    tr = training.start(cfg(seed=8, steps=2000), tmp_path / "r", task=JumperTask())
     tr.run()
     lines = [ln for ln in (tmp_path / "r" / "train.log").read_text().splitlines() if " iter " in ln]
     assert lines and all(" eta " in ln for ln in lines) and lines[-1].endswith("eta 0s")

@@ -15,9 +15,11 @@ import pytest
 import edison.tasks  # noqa: F401
 from edison.config import resolve
 from edison.core.task import make_task
-from edison.core.trainer import TIMING_COLUMNS, Trainer
-from edison.core.workers import (InlineSampler, ProcessSampler, Snapshot, WorkerError, make_sampler, merge_shards,
-                                 shard_sizes)
+from edison import training
+from edison.core.trainer import TIMING_COLUMNS
+from interrupt import run_until
+from edison.core.workers import (InlineSampler, ProcessSampler, Snapshot, WorkerError, WorkerSettings, local_sampler,
+                                 merge_shards, shard_sizes)
 
 SMALL = {"steps": 3000, "batch_size": 1000, "minibatch": 250, "epochs": 2, "hidden": [32, 32], "num_envs": 8,
          "eval_episodes": 2, "top_k": 2, "checkpoint_every": 1}
@@ -44,8 +46,8 @@ def test_shard_sizes_split_the_batch():
 
 def test_merged_shards_keep_every_transition_in_place(tmp_path):
     c = cfg(workers=3)
-    t = Trainer(c, tmp_path / "r")
-    with InlineSampler(c.to_json(), 3, t.task) as sampler:
+    t = training.start(c, tmp_path / "r")
+    with InlineSampler(WorkerSettings.of(c), 3, t.task) as sampler:
         shards = sampler.collect(snapshot(t), shard_sizes(c.batch_size, 3))
     merged = merge_shards(shards)
     assert merged.env_steps == sum(s.batch.env_steps for s in shards) >= c.batch_size
@@ -68,23 +70,23 @@ def test_merged_shards_keep_every_transition_in_place(tmp_path):
 
 
 def test_worker_processes_give_the_inline_run_and_resume_exactly(tmp_path):
-    Trainer(cfg(workers=2), tmp_path / "inline", backend="inline").run()
-    Trainer(cfg(workers=2), tmp_path / "proc", backend="local").run(stop_after=1)
-    Trainer.resume(tmp_path / "proc", backend="local").run()
+    training.start(cfg(workers=2), tmp_path / "inline", backend="inline").run()
+    run_until(training.start(cfg(workers=2), tmp_path / "proc", backend="local"), 1)
+    training.resume(tmp_path / "proc", backend="local").run()
     a, b = rows(tmp_path / "inline"), rows(tmp_path / "proc")
     assert len(a) == 3 and a == b
-    Trainer(cfg(workers=1), tmp_path / "one").run()
+    training.start(cfg(workers=1), tmp_path / "one").run()
     assert rows(tmp_path / "one") != a  # the worker count is part of the run
 
 
 def test_a_killed_worker_is_replaced_and_its_shard_collected_again(tmp_path, caplog):
     c = cfg(workers=2, batch_size=40000)  # long enough (seconds) for the kill to land mid-collection
-    t = Trainer(c, tmp_path / "r")
+    t = training.start(c, tmp_path / "r")
     snap = snapshot(t)
     sizes = shard_sizes(c.batch_size, 2)
-    with InlineSampler(c.to_json(), 2, t.task) as inline:
+    with InlineSampler(WorkerSettings.of(c), 2, t.task) as inline:
         expected = inline.collect(snap, sizes)
-    sampler = ProcessSampler(c.to_json(), 2)
+    sampler = ProcessSampler(WorkerSettings.of(c), 2)
     try:
         victim = sampler.pids()[1]
         killer = threading.Timer(0.3, os.kill, (victim, signal.SIGKILL))
@@ -107,7 +109,7 @@ def test_a_killed_worker_is_replaced_and_its_shard_collected_again(tmp_path, cap
 
 
 def test_a_worker_that_cannot_start_says_why():
-    c = cfg(workers=2).to_json()
-    c["task"] = "no-such-task"
+    settings = WorkerSettings.of(cfg(workers=2))
+    settings.task = "no-such-task"
     with pytest.raises(WorkerError, match="could not start: ValueError: unknown task .no-such-task"):
-        make_sampler(c, 2, "local")
+        local_sampler(settings, 2)

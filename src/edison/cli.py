@@ -82,9 +82,9 @@ def _resume_device(pairs: list[str]) -> str | None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from edison import training
     from edison.config import apply_overrides, resolve
     from edison.core.runfolder import claim
-    from edison.core.trainer import Trainer
 
     _tasks()
     if args.resume:
@@ -105,17 +105,17 @@ def cmd_train(args: argparse.Namespace) -> int:
             # Stopped before its first checkpoint: nothing to keep, so the run starts over.
             print(f"edison: {args.resume} has no checkpoint yet; starting the run from the beginning",
                   file=sys.stderr)
-            cfg = Trainer.read_config(args.resume)
+            cfg = training.read_config(args.resume)
             if args.steps is not None:
                 cfg.steps = args.steps
             if device is not None:
                 cfg = apply_overrides(cfg, [f"learner_device={device}"])
-            trainer = Trainer(cfg, args.resume, progress=not args.quiet, backend=args.backend,
-                              ray_address=args.ray_address)
+            trainer = training.start(cfg, args.resume, progress=not args.quiet, backend=args.backend,
+                                     ray_address=args.ray_address)
         else:
-            trainer = Trainer.resume(args.resume, checkpoint=args.checkpoint, progress=not args.quiet,
-                                     backend=args.backend, ray_address=args.ray_address, steps=args.steps,
-                                     learner_device=device)
+            trainer = training.resume(args.resume, checkpoint=args.checkpoint, progress=not args.quiet,
+                                      backend=args.backend, ray_address=args.ray_address, steps=args.steps,
+                                      learner_device=device)
         if trainer.env_steps >= trainer.cfg.steps:
             with trainer.locked():
                 if args.steps is not None:
@@ -149,8 +149,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     if cfg.task_args != task_args:  # --set task.KEY=VALUE: the task that trains is the config's
         task = _task(args.task, cfg.task_args)
     _check_backend(args)
-    trainer = Trainer(cfg, args.out, task=task, progress=not args.quiet, backend=args.backend,
-                      ray_address=args.ray_address)
+    trainer = training.start(cfg, args.out, task=task, progress=not args.quiet, backend=args.backend,
+                             ray_address=args.ray_address)
     with claim(Path(args.out), args.overwrite, "run"):  # deletes an old run (with --overwrite) last
         summary = trainer.run()
     print(json.dumps(summary, indent=2))
@@ -185,23 +185,22 @@ def _kv(text: str) -> tuple[str, Any]:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from edison.core.trainer import Trainer
+    from edison.runs import load_run
 
     _tasks()
     if args.episodes is not None and not 1 <= args.episodes <= 10**5:
         raise UsageError(f"--episodes must be an integer >= 1 and <= 100000 (got {args.episodes}): the episodes "
                          "each design is evaluated for; leave it out for the run's own eval_episodes")
-    trainer = Trainer.resume(args.dir, checkpoint=args.checkpoint)
-    if args.episodes is not None:
-        trainer.evaluator = trainer.make_evaluator(args.episodes)
-    task = trainer.task
+    run = load_run(args.dir, checkpoint=args.checkpoint)
+    evaluator = run.make_evaluator(episodes=args.episodes)
+    task = run.task
     given = [(path, _read_design(task, path)) for path in args.design]
-    metrics, design, ranked = trainer.evaluator.evaluate(trainer.policy, trainer.buffer)
+    metrics, design, ranked = evaluator.evaluate(run.policy, run.buffer)
     out = {
         "run": str(args.dir),
-        "iteration": trainer.iteration,
-        "env_steps": trainer.env_steps,
-        "episodes": trainer.evaluator.episodes,
+        "iteration": run.iteration,
+        "env_steps": run.env_steps,
+        "episodes": evaluator.episodes,
         **metrics,
         "eval_design": {"description": task.describe_design(design), "design": task.design_to_json(design)},
         "top_designs": [
@@ -211,7 +210,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         ],
     }
     if given:
-        rets = trainer.evaluator.design_returns(trainer.policy, [d for _, d in given])
+        rets = evaluator.design_returns(run.policy, [d for _, d in given])
         out["given_designs"] = [
             {"file": str(path), "eval_return": float(r), "description": task.describe_design(d)}
             for (path, d), r in zip(given, rets)

@@ -23,7 +23,7 @@ import tarfile
 from pathlib import Path
 from typing import Any, Sequence
 
-from edison.core.workers import RolloutWorker, Sampler, Shard, Snapshot, WorkerError
+from edison.core.workers import RolloutWorker, Sampler, SamplerFactory, Shard, Snapshot, WorkerError, WorkerSettings
 
 log = logging.getLogger("edison.workers")
 
@@ -81,11 +81,11 @@ def check_address(address: str, timeout: float = 5.0) -> None:
 class _RayWorker:
     """The actor: a :class:`RolloutWorker` with one torch thread."""
 
-    def __init__(self, config_json: dict[str, Any], index: int):
+    def __init__(self, settings: WorkerSettings, index: int):
         import torch
 
         torch.set_num_threads(1)
-        self.worker = RolloutWorker(config_json, index)
+        self.worker = RolloutWorker(settings, index)
 
     def pid(self) -> int:
         return os.getpid()
@@ -97,11 +97,11 @@ class _RayWorker:
 class RaySampler(Sampler):
     """One Ray actor per rollout worker."""
 
-    def __init__(self, config_json: dict[str, Any], workers: int, address: str | None = None,
+    def __init__(self, settings: WorkerSettings, workers: int, address: str | None = None,
                  max_restarts: int = 3):
         self.ray = require_ray()
         self._owns = connect(address, num_cpus=None)
-        self.config_json = config_json
+        self.settings = settings
         self.workers = workers
         self.max_restarts = max_restarts
         self.restarts = 0
@@ -114,7 +114,7 @@ class RaySampler(Sampler):
             raise WorkerError(f"a Ray rollout worker could not start: {e}") from None
 
     def _new(self, w: int):
-        return self._cls.remote(self.config_json, w)
+        return self._cls.remote(self.settings, w)
 
     def pids(self) -> list[int]:
         return self.ray.get([a.pid.remote() for a in self._actors])
@@ -159,6 +159,15 @@ class RaySampler(Sampler):
         if getattr(self, "_owns", False):
             self.ray.shutdown()
             self._owns = False
+
+
+def ray_sampler(address: str | None = None) -> SamplerFactory:
+    """The sampler factory of backend ``ray``: the workers as actors on the cluster at ``address``
+    (or on a local one started for the run)."""
+    def factory(settings: WorkerSettings, workers: int, task: Any = None, scheduler: Any = None) -> Sampler:
+        return RaySampler(settings, workers, address)
+
+    return factory
 
 
 # -- sweep runs as Ray tasks ----------------------------------------------------------------------

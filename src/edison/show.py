@@ -568,7 +568,7 @@ def _check_args(top, frames, fps, size, episode_seed) -> tuple[int, int, float, 
 
 def _load(run_dir: Path, task: Any):
     from edison.core.checkpoint import CheckpointError, list_checkpoints
-    from edison.core.trainer import Trainer
+    from edison.runs import load_run
 
     if not run_dir.exists():
         raise ValueError(f"{run_dir} does not exist")
@@ -579,7 +579,7 @@ def _load(run_dir: Path, task: Any):
     if not list_checkpoints(run_dir):
         raise ValueError(f"{run_dir} has no checkpoint (checkpoints/ckpt_*.pt) yet: nothing to show")
     try:
-        return Trainer.resume(run_dir, task=task)
+        return load_run(run_dir, task=task)
     except CheckpointError as err:
         raise ValueError(f"cannot show {run_dir}: {err}") from None
 

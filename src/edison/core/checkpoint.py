@@ -145,3 +145,27 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     if state.get("version") != VERSION:
         raise CheckpointError(f"{path} has checkpoint version {state.get('version')}, this edison reads {VERSION}")
     return state
+
+
+def check_policy_state(current: dict[str, Any], saved: Any, checkpoint: Any) -> None:
+    """The checkpoint's policy weights ``saved`` have the parameters of the policy whose state is
+    ``current``, each of its shape; else :class:`CheckpointError` naming the first that differs."""
+    if not isinstance(saved, dict):
+        raise CheckpointError(f"checkpoint {checkpoint} holds no policy weights; it is not a run's checkpoint")
+    where = f"checkpoint {checkpoint} belongs to another network (a run of another task or config)"
+    for name, value in current.items():
+        if name not in saved:
+            raise CheckpointError(f"{where}: it has no parameter {name!r}, which this run's network has")
+        old = saved[name]
+        if torch.is_tensor(value) and torch.is_tensor(old) and old.shape != value.shape:
+            raise CheckpointError(f"{where}: parameter {name!r} has shape {list(old.shape)} there, "
+                                  f"{list(value.shape)} in this run's network")
+    extra = [k for k in saved if k not in current]
+    if extra:
+        raise CheckpointError(f"{where}: its parameter {extra[0]!r} is not in this run's network")
+
+
+def mismatch(checkpoint: Any, err: Exception) -> CheckpointError:
+    """The error of a checkpoint whose state does not load into this run (``err`` from loading it)."""
+    first = (str(err).strip().splitlines() or [""])[0]
+    return CheckpointError(f"checkpoint {checkpoint} does not match this run ({type(err).__name__}: {first})")

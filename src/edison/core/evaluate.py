@@ -42,6 +42,21 @@ class RankedDesign:
     score: float | None = None  # the latest re-evaluation's mean return, if it had one
 
 
+def ranked_to_json(task: DesignTask, ranked: list[RankedDesign]) -> list[dict[str, Any]]:
+    """Ranked designs as a checkpoint stores them."""
+    return [{"design": task.design_to_json(r.design), "buffer_value": r.buffer_value, "eval_return": r.eval_return,
+             "score": r.score} for r in ranked]
+
+
+def ranked_from_json(task: DesignTask, items: list[dict[str, Any]]) -> list[RankedDesign]:
+    """Inverse of :func:`ranked_to_json`."""
+    ranked = []
+    for r in items:
+        d = task.design_from_json(r["design"])
+        ranked.append(RankedDesign(d, task.design_key(d), r["buffer_value"], r["eval_return"], r.get("score")))
+    return ranked
+
+
 class Evaluator:
     """Holds one control env per suite so repeated evaluations do not rebuild them."""
 
@@ -115,3 +130,13 @@ class Evaluator:
         metrics["top1_return"] = ranked[0].eval_return if ranked else float("nan")
         metrics["topk_mean"] = float(np.mean([r.eval_return for r in ranked])) if ranked else float("nan")
         return metrics, design, ranked
+
+
+def run_evaluator(task: DesignTask, cfg: Any, fixed_design: Any = None, episodes: int | None = None,
+                  top_k: int | None = None) -> Evaluator:
+    """The evaluator of a run with settings ``cfg``: its ``eval_episodes`` (or ``episodes``), its
+    ``top_k`` (or ``top_k``), its seed, and ranking by the re-evaluation scores where the run
+    re-evaluates its buffer (``reeval_every`` > 0, no fixed design), else by buffer value."""
+    reevaluates = cfg.reeval_every > 0 and fixed_design is None
+    return Evaluator(task, cfg.eval_episodes if episodes is None else episodes, cfg.top_k if top_k is None else top_k,
+                     cfg.seed, rank_by="score" if reevaluates else "value", fixed_design=fixed_design)

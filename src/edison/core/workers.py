@@ -17,19 +17,23 @@ Consequences:
 - within a shard the worker's scheduler copy learns from the worker's own finished
   trajectories, as one sequential sampler would; across workers it does so once per iteration.
 
-Backends: :class:`InlineSampler` (workers are objects in this process, run one after another;
-the default, with one worker), :class:`ProcessSampler` (one process per worker, in parallel on
-the cores) and :class:`edison.distributed.RaySampler` (Ray actors, on a cluster).
+Samplers: :class:`InlineSampler` (workers are objects in this process, run one after another),
+:class:`ProcessSampler` (one process per worker, in parallel on the cores) and, above the core,
+``edison.distributed.RaySampler`` (Ray actors, on a cluster). The trainer builds its sampler with
+a :data:`SamplerFactory` it is given: :func:`local_sampler` (one worker in this process, more in
+processes), :func:`inline_sampler` or one that starts Ray actors. Workers outside this process
+rebuild the run's task and scheduler from :class:`WorkerSettings`.
 """
 
 from __future__ import annotations
 
+import copy
 import logging
 import multiprocessing as mp
 import signal
 import traceback
-from dataclasses import dataclass
-from typing import Any, Sequence
+from dataclasses import dataclass, fields
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
@@ -42,12 +46,37 @@ from edison.core.task import DesignTask, make_task
 
 log = logging.getLogger("edison.workers")
 
-BACKENDS = ("local", "inline", "ray")
-
 
 class WorkerError(RuntimeError):
     """A rollout worker failed in a way that replacing it does not fix (an error in the task or
     the policy, or too many deaths in a row)."""
+
+
+@dataclass
+class WorkerSettings:
+    """The run settings a rollout worker is built from: its task (by name and arguments), its
+    policy, its control env and its copy of the scheduler. Picklable: worker processes and Ray
+    actors receive it."""
+
+    task: str
+    task_args: dict[str, Any]
+    seed: int
+    hidden: list[int]
+    num_envs: int
+    restart_min: int
+    method: str
+    p: float | None
+    design: Any  # the fixed design, as JSON (control-only training), or None
+    buffer_size: int
+    buffer_temperature: float
+    buffer_ema: float
+    bandits: int
+    bandit_window: int
+
+    @classmethod
+    def of(cls, settings: Any) -> "WorkerSettings":
+        """The worker settings among a run's settings (an object with attributes of these names)."""
+        return cls(**{f.name: copy.deepcopy(getattr(settings, f.name)) for f in fields(cls)})
 
 
 def make_scheduler(cfg: Any, task: DesignTask) -> DesignScheduler:
@@ -97,27 +126,25 @@ class Shard:
 
 
 class RolloutWorker:
-    """One worker: a task, its control env, a policy and a scheduler, rebuilt from the config."""
+    """One worker: a task, its control env, a policy and a scheduler, built from the settings."""
 
-    def __init__(self, config_json: dict[str, Any], index: int, task: DesignTask | None = None):
-        from edison.config import Config
-
-        self.cfg = Config.from_json(config_json)
+    def __init__(self, settings: WorkerSettings, index: int, task: DesignTask | None = None):
+        self.settings = settings
         self.index = index
         if task is None:  # a fresh process: found by import path or entry point, as check_portable ensured
-            task = make_task(self.cfg.task, **self.cfg.task_args)
+            task = make_task(settings.task, **settings.task_args)
         self.task = task
-        self.policy = self.task.make_policy(self.cfg.hidden, self.cfg.seed)
-        self.env = self.task.make_control_env(self.cfg.num_envs, "train")
-        self.scheduler = make_scheduler(self.cfg, self.task)
+        self.policy = self.task.make_policy(settings.hidden, settings.seed)
+        self.env = self.task.make_control_env(settings.num_envs, "train")
+        self.scheduler = make_scheduler(settings, self.task)
 
     def collect(self, snap: Snapshot, size: int) -> Shard:
         t = self.task
         self.policy.load_state_dict(snap.policy)
         self.scheduler.buffer.load_state_dict(snap.buffer, t.design_from_json)
         self.scheduler.bandits.load_state_dict(snap.bandits)
-        rng, gen = shard_streams(self.cfg.seed, snap.iteration, self.index)
-        batch = collect(t, self.env, self.policy, self.scheduler, size, rng, gen, self.cfg.restart_min)
+        rng, gen = shard_streams(self.settings.seed, snap.iteration, self.index)
+        batch = collect(t, self.env, self.policy, self.scheduler, size, rng, gen, self.settings.restart_min)
         return Shard(self.index, snap.iteration, batch)
 
 
@@ -180,21 +207,21 @@ class InlineSampler(Sampler):
     """Workers as objects in this process, one after another. With one worker this is plain
     sequential sampling; with ``n`` it gives exactly the shards ``n`` parallel workers give."""
 
-    def __init__(self, config_json: dict[str, Any], workers: int, task: DesignTask | None = None):
+    def __init__(self, settings: WorkerSettings, workers: int, task: DesignTask | None = None):
         self.workers = workers
-        self._workers = [RolloutWorker(config_json, w, task) for w in range(workers)]
+        self._workers = [RolloutWorker(settings, w, task) for w in range(workers)]
 
     def collect(self, snap: Snapshot, sizes: Sequence[int]) -> list[Shard]:
         return [w.collect(snap, n) for w, n in zip(self._workers, sizes)]
 
 
 # -- worker processes ---------------------------------------------------------------------------
-def _process_main(conn, config_json: dict[str, Any], index: int) -> None:
+def _process_main(conn, settings: WorkerSettings, index: int) -> None:
     """A worker process: build once, then answer collect requests until told to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle: it stops the workers
     torch.set_num_threads(1)
     try:
-        worker = RolloutWorker(config_json, index)
+        worker = RolloutWorker(settings, index)
     except BaseException:  # noqa: BLE001 - reported to the driver, which raises it
         conn.send(("error", traceback.format_exc()))
         return
@@ -226,8 +253,8 @@ class ProcessSampler(Sampler):
     exception inside a worker is raised here as :class:`WorkerError` with the worker's traceback.
     """
 
-    def __init__(self, config_json: dict[str, Any], workers: int, max_restarts: int = 3):
-        self.config_json = config_json
+    def __init__(self, settings: WorkerSettings, workers: int, max_restarts: int = 3):
+        self.settings = settings
         self.workers = workers
         self.max_restarts = max_restarts
         self.restarts = 0
@@ -245,7 +272,7 @@ class ProcessSampler(Sampler):
 
     def _start(self, w: int) -> None:
         parent, child = self._ctx.Pipe()
-        p = self._ctx.Process(target=_process_main, args=(child, self.config_json, w), daemon=True,
+        p = self._ctx.Process(target=_process_main, args=(child, self.settings, w), daemon=True,
                               name=f"edison-rollout-{w}")
         # The new interpreter inherits an ignored SIGINT, so a Ctrl-C (which reaches the whole process
         # group) cannot interrupt it even while it starts up; the driver stops its workers itself.
@@ -347,23 +374,21 @@ class ProcessSampler(Sampler):
         self._conns = [None] * self.workers
 
 
-def workers_in_process(backend: str, workers: int) -> bool:
-    """Whether a backend runs every worker in this process (so it can use the run's task object)."""
-    return backend == "inline" or (backend == "local" and workers == 1)
+#: Builds a run's sampler from the worker settings, the worker count, the run's task and its scheduler.
+SamplerFactory = Callable[[WorkerSettings, int, DesignTask, DesignScheduler], Sampler]
 
 
-def make_sampler(config_json: dict[str, Any], workers: int, backend: str = "local", task: DesignTask | None = None,
-                 ray_address: str | None = None) -> Sampler:
-    """The sampler of a run: ``local`` with one worker runs in this process, with more in worker
-    processes; ``inline`` runs every worker in this process, one after another (the same shards,
-    for debugging); ``ray`` runs the workers as Ray actors (``ray_address`` of a running cluster,
-    or a local one started for the run)."""
-    if workers_in_process(backend, workers):
-        return InlineSampler(config_json, workers, task)
-    if backend == "local":
-        return ProcessSampler(config_json, workers)
-    if backend == "ray":
-        from edison.distributed import RaySampler
+def local_sampler(settings: WorkerSettings, workers: int, task: DesignTask | None = None,
+                  scheduler: DesignScheduler | None = None) -> Sampler:
+    """Backend ``local``: one worker runs in this process (on ``task``), more run in worker
+    processes, which build the task afresh from its name and arguments."""
+    if workers == 1:
+        return InlineSampler(settings, 1, task)
+    return ProcessSampler(settings, workers)
 
-        return RaySampler(config_json, workers, ray_address)
-    raise ValueError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
+
+def inline_sampler(settings: WorkerSettings, workers: int, task: DesignTask | None = None,
+                   scheduler: DesignScheduler | None = None) -> Sampler:
+    """Backend ``inline``: every worker in this process, one after another (the shards of as many
+    worker processes; for debugging)."""
+    return InlineSampler(settings, workers, task)
