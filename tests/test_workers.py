@@ -113,3 +113,24 @@ def test_a_worker_that_cannot_start_says_why():
     settings.task = "no-such-task"
     with pytest.raises(WorkerError, match="could not start: ValueError: unknown task .no-such-task"):
         local_sampler(settings, 2)
+
+
+def test_one_worker_in_this_process_records_into_the_run_once_and_as_a_replay_would(tmp_path):
+    t = training.start(cfg(workers=1), tmp_path / "count")
+    recorded = []
+    record = t.scheduler.record
+    t.scheduler.record = lambda arm, design, ret: recorded.append(ret) or record(arm, design, ret)
+    batch = t.sample()
+    assert t.sampler.records
+    t.close()
+    assert len(recorded) == len(batch.trajectories) > 0  # each trajectory once
+    assert recorded == [tr.ret for tr in batch.trajectories]
+    # the same run as with a copy of the scheduler in the worker, replayed into the run's afterwards
+    shared = training.start(cfg(workers=1), tmp_path / "shared")
+    copied = training.start(cfg(workers=1), tmp_path / "copied")
+    copied.samplers = lambda settings, workers, task, scheduler: InlineSampler(settings, workers, task)
+    shared.run()
+    copied.run()
+    assert rows(tmp_path / "shared") == rows(tmp_path / "copied") and len(rows(tmp_path / "shared")) == 3
+    assert shared.buffer.state_dict(shared.task.design_to_json) == copied.buffer.state_dict(copied.task.design_to_json)
+    assert shared.bandits.state_dict() == copied.bandits.state_dict()

@@ -314,17 +314,21 @@ class Trainer:
 
     def sample(self) -> RolloutBatch:
         """Collect one batch of whole trajectories on the workers, then record every finished
-        trajectory in the buffer and the bandits (worker after worker, in trajectory order)."""
+        trajectory in the buffer and the bandits (worker after worker, in trajectory order), unless
+        the sampler's one worker has recorded them there already."""
         cfg = self.cfg
         if self.sampler is None:
             self.sampler = self.samplers(self.worker_settings, cfg.workers, self.task, self.scheduler)
-        restarts = self.sampler.restarts
-        snap = Snapshot(self.iteration, self.policy.state_dict(), self.buffer.state_dict(self.task.design_to_json),
-                        self.bandits.state_dict())
+        restarts, records = self.sampler.restarts, self.sampler.records
+        snap = Snapshot(self.iteration, self.policy.state_dict(),
+                        None if records else self.buffer.state_dict(self.task.design_to_json),
+                        None if records else self.bandits.state_dict())
         batch = merge_shards(self.sampler.collect(snap, shard_sizes(cfg.batch_size, cfg.workers)))
         if self.sampler.restarts > restarts:
             self.logger.warning("iteration %d: %d rollout worker(s) replaced; their shards were collected again",
                                 self.iteration, self.sampler.restarts - restarts)
+        if records:
+            return batch
         trajectories = [dataclasses.replace(t, outcome=self.scheduler.record(t.arm, t.design, t.ret))
                         for t in batch.trajectories]
         return batch._replace(trajectories=trajectories)

@@ -17,6 +17,10 @@ Consequences:
 - within a shard the worker's scheduler copy learns from the worker's own finished
   trajectories, as one sequential sampler would; across workers it does so once per iteration.
 
+A single worker in this process needs no copy: it samples with the run's own scheduler and
+records into it (the driver's replay would record the same trajectories in the same order into
+the same state), so the snapshot then carries the policy only (:attr:`Sampler.records`).
+
 Samplers: :class:`InlineSampler` (workers are objects in this process, run one after another),
 :class:`ProcessSampler` (one process per worker, in parallel on the cores) and, above the core,
 ``edison.distributed.RaySampler`` (Ray actors, on a cluster). The trainer builds its sampler with
@@ -114,8 +118,8 @@ class Snapshot:
 
     iteration: int
     policy: dict[str, Any]  # state_dict (weights and normalisation statistics)
-    buffer: dict[str, Any]  # DesignBuffer.state_dict (designs as JSON)
-    bandits: dict[str, Any]
+    buffer: dict[str, Any] | None  # DesignBuffer.state_dict (designs as JSON); None for a sampler that records
+    bandits: dict[str, Any] | None
 
 
 @dataclass
@@ -126,9 +130,12 @@ class Shard:
 
 
 class RolloutWorker:
-    """One worker: a task, its control env, a policy and a scheduler, built from the settings."""
+    """One worker: a task, its control env, a policy and a scheduler, built from the settings.
+    Given the run's ``scheduler``, the worker samples with it and records into it, instead of a
+    copy loaded from each snapshot."""
 
-    def __init__(self, settings: WorkerSettings, index: int, task: DesignTask | None = None):
+    def __init__(self, settings: WorkerSettings, index: int, task: DesignTask | None = None,
+                 scheduler: DesignScheduler | None = None):
         self.settings = settings
         self.index = index
         if task is None:  # a fresh process: found by import path or entry point, as check_portable ensured
@@ -136,13 +143,15 @@ class RolloutWorker:
         self.task = task
         self.policy = self.task.make_policy(settings.hidden, settings.seed)
         self.env = self.task.make_control_env(settings.num_envs, "train")
-        self.scheduler = make_scheduler(settings, self.task)
+        self.records = scheduler is not None
+        self.scheduler = make_scheduler(settings, self.task) if scheduler is None else scheduler
 
     def collect(self, snap: Snapshot, size: int) -> Shard:
         t = self.task
         self.policy.load_state_dict(snap.policy)
-        self.scheduler.buffer.load_state_dict(snap.buffer, t.design_from_json)
-        self.scheduler.bandits.load_state_dict(snap.bandits)
+        if not self.records:
+            self.scheduler.buffer.load_state_dict(snap.buffer, t.design_from_json)
+            self.scheduler.bandits.load_state_dict(snap.bandits)
         rng, gen = shard_streams(self.settings.seed, snap.iteration, self.index)
         batch = collect(t, self.env, self.policy, self.scheduler, size, rng, gen, self.settings.restart_min)
         return Shard(self.index, snap.iteration, batch)
@@ -189,6 +198,9 @@ class Sampler:
     workers: int
     #: worker replacements so far (a dead worker's shard is collected again)
     restarts: int = 0
+    #: whether the workers record their finished trajectories in the run's own scheduler (which
+    #: the driver then leaves as it is), rather than in copies loaded from each snapshot
+    records: bool = False
 
     def collect(self, snap: Snapshot, sizes: Sequence[int]) -> list[Shard]:
         raise NotImplementedError
@@ -205,11 +217,15 @@ class Sampler:
 
 class InlineSampler(Sampler):
     """Workers as objects in this process, one after another. With one worker this is plain
-    sequential sampling; with ``n`` it gives exactly the shards ``n`` parallel workers give."""
+    sequential sampling; with ``n`` it gives exactly the shards ``n`` parallel workers give.
+    One worker given the run's ``scheduler`` records into it (see :attr:`Sampler.records`)."""
 
-    def __init__(self, settings: WorkerSettings, workers: int, task: DesignTask | None = None):
+    def __init__(self, settings: WorkerSettings, workers: int, task: DesignTask | None = None,
+                 scheduler: DesignScheduler | None = None):
         self.workers = workers
-        self._workers = [RolloutWorker(settings, w, task) for w in range(workers)]
+        shared = scheduler if workers == 1 else None
+        self._workers = [RolloutWorker(settings, w, task, shared) for w in range(workers)]
+        self.records = shared is not None
 
     def collect(self, snap: Snapshot, sizes: Sequence[int]) -> list[Shard]:
         return [w.collect(snap, n) for w, n in zip(self._workers, sizes)]
@@ -383,7 +399,7 @@ def local_sampler(settings: WorkerSettings, workers: int, task: DesignTask | Non
     """Backend ``local``: one worker runs in this process (on ``task``), more run in worker
     processes, which build the task afresh from its name and arguments."""
     if workers == 1:
-        return InlineSampler(settings, 1, task)
+        return InlineSampler(settings, 1, task, scheduler)
     return ProcessSampler(settings, workers)
 
 
@@ -391,4 +407,4 @@ def inline_sampler(settings: WorkerSettings, workers: int, task: DesignTask | No
                    scheduler: DesignScheduler | None = None) -> Sampler:
     """Backend ``inline``: every worker in this process, one after another (the shards of as many
     worker processes; for debugging)."""
-    return InlineSampler(settings, workers, task)
+    return InlineSampler(settings, workers, task, scheduler)
