@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from edison.core.ppo import PPOSettings, StageBatch, ppo_update
+from edison.core.ppo import PPOBatch, PPOSettings, StageBatch, ppo_update
 from edison.models.gnn import GraphPolicy, GraphStack, RunningNorm, _gather_nodes, build_graph, tanh
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors: one thread is fastest and steadiest
@@ -389,8 +389,9 @@ def test_ppo_update_over_all_three_stages():
     values = np.concatenate(values)
     returns = values + rng.normal(size=values.shape)
     before = _params(pol.parameters())
-    out = ppo_update(pol, opt, stages, np.array(stage_of), np.array(index), np.concatenate(logps), returns - values,
-                     returns, values, PPOSettings(2, 32, 0.2, 0.5, 0.01, 40.0), rng)
+    batch = PPOBatch(stages, np.array(stage_of), np.array(index), np.concatenate(logps), returns - values, returns,
+                     values)
+    out = ppo_update(pol, opt, batch, PPOSettings(2, 32, 0.2, 0.5, 0.01, 40.0), rng)
     assert out["minibatches"] == 6.0
     assert all(np.isfinite(v) for k, v in out.items() if k != "explained_variance")
     assert abs(out["approx_kl"]) < 0.1

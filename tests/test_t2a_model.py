@@ -388,8 +388,8 @@ def test_ppo_update_uses_the_stage_sorted_minibatches_and_clips_only_the_policy(
         return real_clip(params, max_norm, *a, **k)
 
     monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", spy_clip)
-    ppo_mod.ppo_update(pol, opt, stages, stage_of, index, np.zeros(n), rng.normal(size=n), rng.normal(size=n),
-                       np.zeros(n), settings, np.random.default_rng(5))
+    batch = ppo_mod.PPOBatch(stages, stage_of, index, np.zeros(n), rng.normal(size=n), rng.normal(size=n), np.zeros(n))
+    ppo_mod.ppo_update(pol, opt, batch, settings, np.random.default_rng(5))
     # the reference's index sets, epoch after epoch, from the same generator
     ref_rng = np.random.default_rng(5)
     want = []

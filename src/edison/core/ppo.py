@@ -122,38 +122,45 @@ class StageBatch(NamedTuple):
     actions: torch.Tensor
 
 
+@dataclass
+class PPOBatch:
+    """The samples of one update: per stage its observations and actions (torch tensors on the
+    update's device, indexed by the stage's own rows), and per transition, in one flat sequence,
+    numpy arrays of what PPO needs of it."""
+
+    stages: dict[str, StageBatch]
+    stage_of: np.ndarray  # int [n]: the transition's stage, an index into list(stages)
+    index_in_stage: np.ndarray  # int [n]: its row in that stage's tensors
+    old_logp: np.ndarray  # [n]: the log-probability its action was sampled with
+    advantages: np.ndarray  # [n]
+    returns: np.ndarray  # [n]: the critic's target
+    values: np.ndarray  # [n]: the critic's value when the transition was collected
+
+    def __len__(self) -> int:
+        return len(self.old_logp)
+
+
 def _take(obs: Mapping[str, torch.Tensor], idx: torch.Tensor) -> dict[str, torch.Tensor]:
     return {k: v[idx] for k, v in obs.items()}
 
 
-def ppo_update(
-    policy: Any,
-    optimizer: torch.optim.Optimizer,
-    stages: dict[str, StageBatch],
-    stage_of: np.ndarray,
-    index_in_stage: np.ndarray,
-    old_logp: np.ndarray,
-    advantages: np.ndarray,
-    returns: np.ndarray,
-    values: np.ndarray,
-    settings: PPOSettings,
-    rng: np.random.Generator,
-) -> dict[str, float]:
+def ppo_update(policy: Any, optimizer: torch.optim.Optimizer, batch: PPOBatch, settings: PPOSettings,
+               rng: np.random.Generator) -> dict[str, float]:
     """Epochs of minibatch PPO over a flat batch whose transitions come from several stages.
 
-    ``stage_of[i]`` names the stage of transition ``i`` (an index into ``list(stages)``) and
-    ``index_in_stage[i]`` its row in that stage's tensors. Advantages are normalised over the
-    whole batch. Returns averaged statistics (approx-KL, clip fraction, entropy, losses,
-    explained variance, gradient norm).
+    Advantages are normalised over the whole batch. Returns averaged statistics (approx-KL, clip
+    fraction, entropy, losses, explained variance, gradient norm).
 
     The update runs on the device of the stages' tensors (the policy's): the per-transition
     arrays and the minibatches' indices go there too; the bookkeeping stays in numpy.
     """
+    stages, stage_of, index_in_stage = batch.stages, batch.stage_of, batch.index_in_stage
+    advantages, returns = batch.advantages, batch.returns
     names = list(stages)
-    n = len(old_logp)
+    n = len(batch)
     dev = next(iter(stages.values())).actions.device if stages else torch.device("cpu")
     adv_n = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-    t_old_logp = torch.as_tensor(old_logp, dtype=torch.float32).to(dev)
+    t_old_logp = torch.as_tensor(batch.old_logp, dtype=torch.float32).to(dev)
     t_adv = torch.as_tensor(adv_n, dtype=torch.float32).to(dev)
     t_ret = torch.as_tensor(returns, dtype=torch.float32).to(dev)
     groups = [list(g["params"]) for g in optimizer.param_groups]
@@ -198,6 +205,6 @@ def ppo_update(
         if stop:
             break
     out = {k: v / max(count, 1) for k, v in sums.items()}
-    out["explained_variance"] = explained_variance(values, returns)
+    out["explained_variance"] = explained_variance(batch.values, returns)
     out["minibatches"] = float(count)
     return out

@@ -47,7 +47,7 @@ from edison.core.checkpoint import (
     save_checkpoint,
 )
 from edison.core.evaluate import RankedDesign, ranked_from_json, ranked_to_json, run_evaluator
-from edison.core.ppo import PPOSettings, StageBatch, gae, ppo_update
+from edison.core.ppo import PPOBatch, PPOSettings, StageBatch, gae, ppo_update
 from edison.core.rollout import RolloutBatch, batch_stats
 from edison.core.runfolder import FolderLock, is_fresh, lock_folder, write_marker
 from edison.core.runlog import RunLogger
@@ -349,9 +349,10 @@ class Trainer:
             s: StageBatch({k: lr.tensor(v) for k, v in batch.stage_obs[s].items()}, lr.tensor(batch.stage_actions[s]))
             for s in batch.stages  # in the order batch.stage_of indexes
         }
+        samples = PPOBatch(stages=stages, stage_of=batch.stage_of, index_in_stage=batch.index_in_stage,
+                           old_logp=batch.logp, advantages=adv, returns=returns, values=batch.values)
         lr.before_update()
-        ppo = ppo_update(lr.policy, lr.optimizer, stages, batch.stage_of, batch.index_in_stage,
-                         batch.logp, adv, returns, batch.values, self.settings, self.ppo_rng)
+        ppo = ppo_update(lr.policy, lr.optimizer, samples, self.settings, self.ppo_rng)
         lr.after_update()
         if hasattr(self.policy, "update_normalizers"):  # running observation statistics
             for s in batch.stages:
