@@ -17,8 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from edison.core.checkpoint import KILL_DURING_WRITE, list_checkpoints, load_checkpoint
+from edison.core.checkpoint import list_checkpoints, load_checkpoint
 from edison.core.trainer import TIMING_COLUMNS
+from killing_writer import command as killed_while_writing
 
 SMALL = ["--set", "batch_size=1000", "--set", "minibatch=250", "--set", "epochs=2", "--set", "hidden=[32,32]",
          "--set", "num_envs=8", "--set", "eval_episodes=2", "--set", "top_k=2", "--set", "checkpoint_every=1",
@@ -26,9 +27,12 @@ SMALL = ["--set", "batch_size=1000", "--set", "minibatch=250", "--set", "epochs=
 STEPS = "8000"
 
 
+def train_args(out: Path, *extra: str) -> list[str]:
+    return ["train", "--task", "tetris", "--steps", STEPS, "--seed", "5", "--quiet", "--out", str(out), *SMALL, *extra]
+
+
 def train_cmd(out: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "edison.cli", "train", "--task", "tetris", "--steps", STEPS, "--seed", "5",
-            "--quiet", "--out", str(out), *SMALL, *extra]
+    return [sys.executable, "-m", "edison.cli", *train_args(out, *extra)]
 
 
 def resume_cmd(out: Path) -> list[str]:
@@ -47,8 +51,8 @@ def reference(tmp_path_factory) -> Path:
     return out
 
 
-def _run_killed(cmd: list[str], delay: float, env=None) -> int:
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+def _run_killed(cmd: list[str], delay: float) -> int:
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         proc.wait(timeout=delay)
     except subprocess.TimeoutExpired:
@@ -59,9 +63,8 @@ def _run_killed(cmd: list[str], delay: float, env=None) -> int:
 
 def test_driver_killed_at_random_moments_resumes_to_the_same_run(reference, tmp_path):
     out = tmp_path / "killed"
-    env_kill = dict(os.environ, **{KILL_DURING_WRITE: "ckpt_000002.pt"})
-    # 1) killed (by itself) halfway through writing its second checkpoint
-    rc = _run_killed(train_cmd(out), 600, env=env_kill)
+    # 1) killed halfway through writing its second checkpoint
+    rc = _run_killed(killed_while_writing("ckpt_000002.pt", *train_args(out)), 600)
     assert rc == -signal.SIGKILL
     assert [p.name for p in list_checkpoints(out)] == ["ckpt_000001.pt"]
     assert any(p.name.startswith(".ckpt_000002.pt.tmp") for p in (out / "checkpoints").iterdir())
@@ -89,8 +92,7 @@ def test_driver_killed_at_random_moments_resumes_to_the_same_run(reference, tmp_
 
 def test_killed_before_the_first_checkpoint_starts_over(reference, tmp_path):
     out = tmp_path / "early"
-    env_kill = dict(os.environ, **{KILL_DURING_WRITE: "ckpt_000001.pt"})
-    assert _run_killed(train_cmd(out), 600, env=env_kill) == -signal.SIGKILL
+    assert _run_killed(killed_while_writing("ckpt_000001.pt", *train_args(out)), 600) == -signal.SIGKILL
     assert not list_checkpoints(out)
     r = subprocess.run(resume_cmd(out), capture_output=True, text=True)
     assert r.returncode == 0 and "no checkpoint yet" in r.stderr

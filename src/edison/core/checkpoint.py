@@ -12,7 +12,6 @@ import json
 import os
 import pickle
 import re
-import signal
 from pathlib import Path
 from typing import Any
 
@@ -32,22 +31,17 @@ class OutputError(RuntimeError):
     intact checkpoint."""
 
 
-#: Fault injection for the crash tests: a process whose environment names a file here kills
-#: itself (SIGKILL) halfway through writing that file, leaving a half-written temporary file.
-KILL_DURING_WRITE = "EDISON_KILL_DURING_WRITE"
+def temporary_path(path: Path) -> Path:
+    """The temporary sibling this process writes ``path`` into: ``.NAME.tmpPID``."""
+    return path.with_name(f".{path.name}.tmp{os.getpid()}")
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp = temporary_path(path)
     try:
         with open(tmp, "wb") as f:
-            if os.environ.get(KILL_DURING_WRITE) == path.name:
-                f.write(data[: len(data) // 2])
-                f.flush()
-                os.fsync(f.fileno())
-                os.kill(os.getpid(), signal.SIGKILL)
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
@@ -78,8 +72,9 @@ def checkpoint_path(run_dir: Path, iteration: int) -> Path:
 
 
 def remove_stale_temporaries(folder: Path) -> list[Path]:
-    """Delete the temporary files that writers killed mid-write left behind (``.NAME.tmpPID``
-    whose process is gone), anywhere under ``folder``. Returns what was removed."""
+    """Delete the temporary files that writers killed mid-write left behind (see
+    :func:`temporary_path`; those whose process is gone), anywhere under ``folder``. Returns what
+    was removed."""
     removed = []
     for p in Path(folder).rglob(".*.tmp*"):
         pid = p.name.rpartition(".tmp")[2]
