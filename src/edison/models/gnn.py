@@ -49,6 +49,8 @@ import torch
 from torch import nn
 from torch_geometric.nn import GraphConv
 
+from edison.models.categorical import choose, masked_logits
+
 STAGES = ("skeleton", "attribute", "control")
 SKELETON_CHOICES = 3
 ATTRIBUTE_DIM = 5
@@ -478,7 +480,7 @@ class GraphPolicy(nn.Module):
         asked, the entropy."""
         ent = None
         if stage == "skeleton":
-            logp_all = torch.log_softmax(_masked_logits(out, mask), dim=-1)
+            logp_all = torch.log_softmax(masked_logits(out, mask), dim=-1)
             lp = logp_all.gather(-1, a.long().unsqueeze(-1)).squeeze(-1)
             if entropy:
                 ent = -torch.where(mask, logp_all.exp() * logp_all, torch.zeros_like(logp_all)).sum(-1)
@@ -513,7 +515,7 @@ class GraphPolicy(nn.Module):
         g, out, mask, value = self._forward(stage, obs)
         res = {"value": value}
         if stage == "skeleton":
-            res["logits"] = _scatter_back(_masked_logits(out, mask), g)
+            res["logits"] = _scatter_back(masked_logits(out, mask), g)
         else:
             res["mean"] = _scatter_back(out if stage == "attribute" else out.squeeze(-1), g)
             res["log_std"] = self.log_std[stage]
@@ -537,13 +539,7 @@ class GraphPolicy(nn.Module):
             raise ValueError("sampling needs a torch.Generator")
         g, out, mask, _ = self._forward(stage, obs, counted_only=True, critic=False)
         if stage == "skeleton":
-            logp_all = torch.log_softmax(_masked_logits(out, mask), dim=-1)
-            if deterministic:
-                a = logp_all.argmax(-1)
-            else:
-                # Gumbel-max sampling; forbidden choices (logit -1e9) are never drawn.
-                u = torch.rand(logp_all.shape, generator=generator).clamp_(1e-12, 1.0 - 1e-7)
-                a = (logp_all - torch.log(-torch.log(u))).argmax(-1)
+            a = choose(torch.log_softmax(masked_logits(out, mask), dim=-1), deterministic, generator)
         else:
             mean = out if stage == "attribute" else out.squeeze(-1)
             if deterministic:
@@ -561,8 +557,3 @@ class GraphPolicy(nn.Module):
     def value(self, stage: str, obs: Mapping[str, np.ndarray]) -> np.ndarray:
         *_, value = self._forward(stage, obs, actor=False)
         return value.numpy().astype(np.float64)
-
-
-def _masked_logits(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Forbidden choices pushed to a large negative number (not -inf: stays finite)."""
-    return torch.where(mask, logits, torch.full_like(logits, -1e9))

@@ -23,6 +23,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from edison.models.categorical import choose, masked_logits
+
 
 @dataclass(frozen=True)
 class StageSpec:
@@ -46,11 +48,6 @@ def mlp(sizes: Sequence[int], out_gain: float) -> nn.Sequential:
         if not last:
             layers.append(nn.Tanh())
     return nn.Sequential(*layers)
-
-
-def masked_logits(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Logits with forbidden choices pushed to a large negative number (not -inf: stays finite)."""
-    return torch.where(mask, logits, torch.full_like(logits, -1e9))
 
 
 class MLPPolicy(nn.Module):
@@ -109,12 +106,7 @@ class MLPPolicy(nn.Module):
         mask = torch.as_tensor(obs["mask"], dtype=torch.bool)
         logits = self._logits(stage, x, mask, obs)
         logp_all = torch.log_softmax(logits, dim=-1)
-        if deterministic:
-            actions = logp_all.argmax(-1)
-        else:
-            # Gumbel-max sampling with the run's own generator (no global random state).
-            u = torch.rand(logp_all.shape, generator=generator).clamp_(1e-12, 1.0 - 1e-7)
-            actions = (logp_all - torch.log(-torch.log(u))).argmax(-1)
+        actions = choose(logp_all, deterministic, generator)
         logp = logp_all.gather(-1, actions.unsqueeze(-1)).squeeze(-1).sum(-1)
         return actions.numpy(), logp.numpy().astype(np.float64)
 
