@@ -36,6 +36,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from edison.core.checks import check_int
 from edison.core.meta import parse_method
 
 __all__ = [
@@ -165,9 +166,7 @@ def grid(tasks: Iterable[str], arms: Sequence[Arm], seeds: int | Sequence[int],
         raise ValueError(f"arm labels must differ: {labels}")
     cells = []
     for task in tasks:
-        n = steps[task] if isinstance(steps, dict) else steps
-        if int(n) < 1:
-            raise ValueError(f"steps for {task} must be >= 1 (got {n})")
+        n = check_int(f"steps for {task}", steps[task] if isinstance(steps, dict) else steps, 1)
         targs = tuple(sorted((task_args or {}).get(task, {}).items()))
         for arm in arms:
             for s in seed_list:
@@ -261,8 +260,7 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
     """Train every unfinished cell (``jobs`` at a time), copy each finished run's artifacts into
     ``results`` and (``commit``) commit them; returns the keys of the cells that failed."""
     results, scratch = Path(results), Path(scratch)
-    if jobs < 1:
-        raise ValueError(f"jobs must be >= 1 (got {jobs})")
+    check_int("jobs", jobs, 1)
     # Seed-major: every method's first seed before any second seed, so a grid cut short compares alike.
     todo = sorted((c for c in exp.cells if not is_finished(c, results)), key=lambda c: c.seed)
     done_steps = sum(c.steps for c in exp.cells if c not in todo)

@@ -53,6 +53,7 @@ try:
 except ImportError as _err:  # pragma: no cover - depends on the installation
     raise ImportError("edison.gym needs gymnasium: pip install 'gymnasium>=1.0'") from _err
 
+from edison.core.checks import check_int
 from edison.core.task import DesignError
 from edison.tasks.robots import body as rb
 from edison.tasks.robots.env import DEPTH_FEATURES, N_ATTRS
@@ -198,9 +199,8 @@ class RobotDesignEnv(gymnasium.Env):
             raise ValueError(
                 f"render_mode must be None or one of {self.metadata['render_modes']}; got {render_mode!r}"
             )
-        for label, v in (("render_width", render_width), ("render_height", render_height)):
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"{label} must be an integer >= 1; got {v!r}")
+        check_int("render_width", render_width, 1)
+        check_int("render_height", render_height, 1)
         self.task = _make_robot_task(task, max_episode_steps=max_episode_steps, **task_args)
         self.robot_spec: RobotSpec = self.task.spec
         self.robot: rb.Robot = load_design(design, self.task)

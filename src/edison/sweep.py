@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from edison.core.checkpoint import atomic_write_json, list_checkpoints
+from edison.core.checks import check_int
 from edison.core.meta import parse_method
 from edison.core.runfolder import check_path, claim, is_fresh, lock_folder, write_marker
 
@@ -32,8 +33,7 @@ def plan(methods: str, seeds: int) -> list[tuple[str, str, float | None, int]]:
         raise ValueError("--methods is empty; give e.g. edison,transform2act,fixed:0.5,exploit")
     if len(set(labels)) != len(labels):
         raise ValueError(f"--methods lists a method twice: {methods}")
-    if seeds < 1:
-        raise ValueError(f"--seeds must be >= 1 (got {seeds})")
+    check_int("--seeds", seeds, 1)
     out = []
     for label in labels:
         name, p = parse_method(label)

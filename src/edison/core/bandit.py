@@ -19,6 +19,8 @@ from collections import deque
 
 import numpy as np
 
+from edison.core.checks import check_int
+
 ARMS = 2
 
 
@@ -55,10 +57,8 @@ def majority(draws: np.ndarray, rng: np.random.Generator, arms: int = ARMS) -> i
 
 class BanditPopulation:
     def __init__(self, size: int, window: int, rng: np.random.Generator, c_max: float = 2.0):
-        if size < 1:
-            raise ValueError(f"bandit population size must be >= 1 (got {size})")
-        if window < 1:
-            raise ValueError(f"bandit window must be >= 1 (got {window})")
+        check_int("bandit population size", size, 1)
+        check_int("bandit window", window, 1)
         self.size, self.window = size, window
         self.c = rng.uniform(0.0, c_max, size=size)
         self.counts = np.zeros(ARMS, dtype=np.int64)

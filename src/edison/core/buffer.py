@@ -23,6 +23,8 @@ from typing import Any, Callable, Hashable
 
 import numpy as np
 
+from edison.core.checks import check_int
+
 
 def sampling_probs(values: np.ndarray, temperature: float) -> np.ndarray:
     """Softmax over standardised values (pure). Equal values give a uniform distribution."""
@@ -46,8 +48,7 @@ class Entry:
 
 class DesignBuffer:
     def __init__(self, capacity: int, temperature: float, ema: float, key_fn: Callable[[Any], Hashable]):
-        if capacity < 1:
-            raise ValueError(f"buffer capacity must be >= 1 (got {capacity})")
+        check_int("buffer capacity", capacity, 1)
         if temperature <= 0:
             raise ValueError(f"buffer temperature must be > 0 (got {temperature})")
         if not 0 < ema <= 1:

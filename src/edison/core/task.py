@@ -27,6 +27,8 @@ from typing import Any, Callable, Hashable, Mapping, Protocol, Sequence
 
 import numpy as np
 
+from edison.core.checks import check_int  # noqa: F401  (tasks check their arguments with it)
+
 Obs = dict[str, np.ndarray]
 """A batch of observations: arrays that share their leading (batch) dimension."""
 
@@ -37,17 +39,6 @@ Design = Any
 
 class DesignError(ValueError):
     """Raised by a task for a design (or design file) it cannot accept; the message says why."""
-
-
-def check_int(name: str, value: Any, lo: int, hi: int, why: str = "") -> int:
-    """``value`` as an int in ``[lo, hi]``, else ``ValueError`` naming ``name`` (for task
-    arguments: integers only, not booleans or floats; ``why`` explains the bound)."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be an integer; got {value!r}")
-    if not lo <= value <= hi:
-        reason = f" ({why})" if why else ""
-        raise ValueError(f"{name} must be in {lo}..{hi}{reason}; got {value}")
-    return int(value)
 
 
 @dataclass

@@ -23,6 +23,7 @@ from typing import Any, Hashable, Sequence
 
 import numpy as np
 
+from edison.core.checks import check_int
 from edison.core.task import DesignError, DesignTask
 from edison.models.mlp import MLPPolicy, StageSpec
 from edison.tasks.blocks import pieces
@@ -79,8 +80,7 @@ class BlockDesignTask(DesignTask):
     control_cell_scores: int = 0
 
     def __init__(self, design_steps: int = 3, null_blocks: Sequence[str] = ("T", "T", "T", "T")):
-        if isinstance(design_steps, bool) or not isinstance(design_steps, (int, np.integer)) or design_steps < 0:
-            raise ValueError(f"design_steps must be an integer >= 0; got {design_steps!r}")
+        check_int("design_steps", design_steps, 0)
         if isinstance(null_blocks, str) or len(null_blocks) != N_BLOCKS:
             raise ValueError(
                 f"null_blocks must name {N_BLOCKS} shapes (one of {', '.join(pieces.SHAPES)} each); got {null_blocks!r}"
@@ -222,16 +222,6 @@ class BlockDesignTask(DesignTask):
 
 
 # -- helpers shared by the block control environments ---------------------------------------
-def as_slots(slots: Any, num_envs: int) -> np.ndarray:
-    """Slots as a 1-D int64 array of distinct indices in ``0..num_envs-1``."""
-    s = np.asarray(slots, dtype=np.int64).reshape(-1)
-    if s.size and (s.min() < 0 or s.max() >= num_envs):
-        raise ValueError(f"slots must lie in 0..{num_envs - 1}; got {s.min()}..{s.max()}")
-    if s.size > 1 and np.unique(s).size != s.size:
-        raise ValueError(f"slots must be distinct; got {s.tolist()}")
-    return s
-
-
 def as_actions(actions: Any, n: int, n_actions: int) -> np.ndarray:
     """One control action per stepped slot (``[B]`` or ``[B, 1]``) as int64 ``[B]``, range-checked."""
     a = np.asarray(actions)

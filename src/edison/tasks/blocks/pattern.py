@@ -17,7 +17,8 @@ from typing import Sequence
 
 import numpy as np
 
-from edison.core.task import ControlEnv, StepResult, check_int
+from edison.core.checks import as_slots, check_int
+from edison.core.task import ControlEnv, StepResult
 from edison.tasks.blocks import pieces
 from edison.tasks.blocks.design import (
     DESIGN_CELLS,
@@ -25,7 +26,6 @@ from edison.tasks.blocks.design import (
     BlockDesign,
     BlockDesignTask,
     as_actions,
-    as_slots,
     check_reset_args,
     design_vector,
     group_slots,
@@ -134,8 +134,7 @@ class PatternEnv(ControlEnv):
     """``num_envs`` independent pattern-building episodes over one pool of targets."""
 
     def __init__(self, task: "PatternTask", num_envs: int, targets: np.ndarray):
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1; got {num_envs}")
+        check_int("num_envs", num_envs, 1)
         self.task = task
         self.num_envs = n = int(num_envs)
         self.size = task.size

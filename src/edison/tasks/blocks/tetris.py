@@ -29,7 +29,8 @@ from typing import Sequence
 
 import numpy as np
 
-from edison.core.task import ControlEnv, StepResult, check_int
+from edison.core.checks import as_slots, check_int
+from edison.core.task import ControlEnv, StepResult
 from edison.tasks.blocks import pieces
 from edison.tasks.blocks.design import (
     DESIGN_CELLS,
@@ -38,7 +39,6 @@ from edison.tasks.blocks.design import (
     BlockDesign,
     BlockDesignTask,
     as_actions,
-    as_slots,
     check_reset_args,
     design_vector,
     group_slots,
@@ -70,8 +70,7 @@ class TetrisEnv(ControlEnv):
     """``num_envs`` independent Tetris boards, stepped together in numpy."""
 
     def __init__(self, task: "TetrisTask", num_envs: int):
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1; got {num_envs}")
+        check_int("num_envs", num_envs, 1)
         self.task = task
         self.num_envs = n = int(num_envs)
         self.width = w = task.width
