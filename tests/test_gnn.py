@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -396,45 +395,6 @@ def test_ppo_update_over_all_three_stages():
     assert all(np.isfinite(v) for k, v in out.items() if k != "explained_variance")
     assert abs(out["approx_kl"]) < 0.1
     assert all(not torch.equal(a, p) for a, p in zip(before, pol.parameters()) if p.grad is not None)
-
-
-def test_timing_print():
-    """Print (not assert) the cost of a PPO minibatch step and of a rollout act(), on one thread."""
-    rng = np.random.default_rng(13)
-    max_nodes = 13
-    pol = GraphPolicy(NODE_DIMS, max_nodes, seed=0)
-    opt = torch.optim.Adam([{"params": pol.actor_parameters(), "lr": 5e-5},
-                            {"params": pol.critic_parameters(), "lr": 3e-4}], eps=1e-5)
-    sizes = np.clip(rng.poisson(7, size=2048), 2, max_nodes)
-    obs = random_obs(rng, "control", sizes, width=max_nodes, max_nodes=max_nodes)
-    t_obs = tensors(obs)
-    actions = torch.as_tensor(random_actions(rng, "control", obs))
-    ret = torch.as_tensor(rng.normal(size=2048), dtype=torch.float32)
-
-    def step():
-        lp, ent, v = pol.evaluate("control", t_obs, actions)
-        loss = -(lp * ret).mean() + 0.5 * (v - ret).pow(2).mean() - 0.01 * ent.mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-
-    small = random_obs(rng, "control", np.clip(rng.poisson(7, size=32), 2, max_nodes), width=max_nodes,
-                       max_nodes=max_nodes)
-    gen = torch.Generator().manual_seed(0)
-    step()
-    ts = []
-    for _ in range(3):
-        t = time.perf_counter()
-        step()
-        ts.append(time.perf_counter() - t)
-    pol.act("control", small, False, gen)
-    ta = []
-    for _ in range(30):
-        t = time.perf_counter()
-        pol.act("control", small, False, gen)
-        ta.append(time.perf_counter() - t)
-    print(f"\n[gnn timing] 1 thread: PPO step (evaluate+backward+Adam, control stage), 2048 graphs / "
-          f"{int(sizes.sum())} nodes: {min(ts) * 1e3:.1f} ms; act() on 32 graphs: {np.median(ta) * 1e3:.2f} ms")
 
 
 def test_malformed_graphs_are_rejected(policy):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import mujoco
 import numpy as np
@@ -538,24 +537,3 @@ def test_render_fallback_draws_the_robot(name, monkeypatch):
                                   draw_robot(task.null_design()))
     with pytest.raises(RuntimeError):
         RobotTask(name, render="mujoco").render_design(task.null_design())
-
-
-# -- speed (printed, not asserted) ------------------------------------------------------------------------------
-def test_print_env_steps_per_second():
-    lines = []
-    for name in NAMES:
-        env = RobotEnv(name, 16)
-        seed = rb.seed_robot(name)
-        slots = reset_env(env, [seed] * 16)
-        rng = np.random.default_rng(0)
-        a = random_actions(rng, 16, env.max_nodes)
-        n, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < 0.4:
-            r = env.step(slots, a)
-            n += 16
-            done = np.flatnonzero(r.terminated | r.truncated)
-            if done.size:
-                env.reset(done, [seed] * done.size, [int(x) for x in done])
-            a = random_actions(rng, 16, env.max_nodes)
-        lines.append(f"{name}: {n / (time.perf_counter() - t0):,.0f} env-steps/s (16 slots, seed design)")
-    print("\n" + "\n".join(lines))

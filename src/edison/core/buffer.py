@@ -1,6 +1,6 @@
 """DesignBuffer: the best designs found so far, with values that follow the improving policy.
 
-Rules (``docs/method.md``):
+Rules:
 
 - capacity ``N``; starts as ``{(d_null, 0)}``;
 - insert ``(d, G)``: a design already stored (same canonical key) has its value refreshed by an

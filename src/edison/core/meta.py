@@ -1,6 +1,6 @@
 """The meta-controller: per trajectory, design from scratch (arm 0) or refine a buffered design (arm 1).
 
-Methods (``docs/method.md``):
+Methods:
 
 ========================  =====================================  ==========================
 name                      choice of arm                          paper's name

@@ -64,8 +64,8 @@ def _tanh_by_sigmoid(x: torch.Tensor) -> torch.Tensor:
 
 
 class _Tanh(torch.autograd.Function):
-    """tanh as ``2·sigmoid(2x) − 1``: the same function (within 2e-7) at a third of the cost of
-    ``torch.tanh`` on CPU, whose vectorised tanh is several times slower than its sigmoid."""
+    """tanh as ``2·sigmoid(2x) − 1`` (within 2e-7 of ``torch.tanh``), with tanh's own backward.
+    ``benchmarks/gnn_timing.py`` compares its cost with ``torch.tanh``'s on this machine."""
 
     @staticmethod
     def forward(ctx, x):
@@ -79,11 +79,11 @@ class _Tanh(torch.autograd.Function):
         return torch.ops.aten.tanh_backward(grad, y)
 
 
-_SMALL = 16384  # below this many elements the autograd.Function's own overhead is the larger cost
+_SMALL = 16384  # tensors of fewer elements (and tensors not on the CPU) go to torch.tanh
 
 
 def tanh(x: torch.Tensor) -> torch.Tensor:
-    """``torch.tanh``, computed faster on large tensors (see :class:`_Tanh`)."""
+    """``torch.tanh``, computed through sigmoid on large CPU tensors (see :class:`_Tanh`)."""
     if x.numel() < _SMALL or x.device.type != "cpu":
         return torch.tanh(x)
     if torch.is_grad_enabled() and x.requires_grad:

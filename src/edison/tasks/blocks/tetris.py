@@ -16,8 +16,8 @@ The default board, 5 wide and 12 tall, is one where the design decides the game,
 measurement (``benchmarks/tetris_designs.py``: the controller alone trained on each fixed design,
 100k steps, 2 seeds, results in ``benchmarks/results/tetris_designs/``): four T, four L or four J
 blocks are played to the time limit (128), while four O blocks (which an untrained controller
-survives longest with), four S, S Z S Z and the mixed designs top out (−69 to −88). On the old
-10 × 20 board almost any single piece type plays forever; it stays one set of task arguments
+survives longest with), four S, S Z S Z and the mixed designs top out (−69 to −88). On a
+10 × 20 board almost any single piece type plays forever; it is one set of task arguments
 away: ``width=10 height=20 null_blocks=["T","T","T","T"] design_steps=1`` (four T blocks, each
 tetromino one cell move away, one design step).
 """
