@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -50,12 +49,10 @@ def _check_backend(args: argparse.Namespace) -> None:
     if args.backend != "ray":
         return
     from edison.core.workers import WorkerError
-    from edison.distributed import check_address, require_ray
+    from edison.distributed import check_ray
 
     try:
-        require_ray()
-        if args.ray_address is not None:
-            check_address(args.ray_address)
+        check_ray(args.ray_address)
     except WorkerError as e:
         raise UsageError(str(e)) from None
 

@@ -36,6 +36,14 @@ def require_ray():
     return ray
 
 
+def check_ray(address: str | None) -> None:
+    """Ray is installed, and ``address`` (where given) is host:port with a cluster answering:
+    else :class:`WorkerError`, before anything is started or written."""
+    require_ray()
+    if address is not None:
+        check_address(address)
+
+
 def connect(address: str | None, num_cpus: int | None = None) -> bool:
     """Connect to the cluster at ``address`` (or start a local one). Returns whether this call
     connected (and so should disconnect)."""

@@ -86,12 +86,10 @@ def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path,
     if backend not in ("local", "ray"):
         raise ValueError(f"unknown backend {backend!r}; choose local or ray")
     if backend == "ray":
-        from edison.distributed import check_address, require_ray
+        from edison.distributed import check_ray
 
         try:
-            require_ray()
-            if ray_address is not None:
-                check_address(ray_address)
+            check_ray(ray_address)
         except WorkerError as e:
             raise ValueError(str(e)) from None
     spec = {"task": task, "methods": methods, "seeds": seeds, "steps": steps, "overrides": list(overrides),

@@ -11,7 +11,6 @@ environment state survives an iteration (which keeps checkpoints small and resum
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
