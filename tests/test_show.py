@@ -13,7 +13,8 @@ import edison.tasks  # noqa: F401
 from edison.config import Config, resolve
 from edison.core.rollout import run_episodes
 from edison.core.task import ControlEnv, RenderError, make_task
-from edison.core.trainer import Trainer, train
+from edison.runs import load_run
+from edison.training import train
 from edison.show import show_run
 from edison.tasks.blocks.design import played_design
 from edison.tasks.blocks.draw import BOARD_COLOURS, PATTERN_COLOURS
@@ -39,8 +40,8 @@ def png(path):
 
 
 def replay(run, task, result, seed):
-    """The best design's return from an independently resumed policy through run_episodes."""
-    trainer = Trainer.resume(run, task=task)
+    """The best design's return from an independently loaded policy through run_episodes."""
+    trainer = load_run(run, task=task)
     design = task.design_from_json(result["designs"][0]["design"])
     env = task.make_control_env(1, result["suite"])
     return float(run_episodes(task, env, trainer.policy, [design], [seed])[0])
@@ -213,7 +214,7 @@ def test_a_task_of_ones_own_gets_an_animation_from_render_alone(jumper_run, tmp_
     env = FramedJumperEnv(1, 12, 6, 20)
     design = JumperTask().design_from_json(r["designs"][0]["design"])
     env.reset([0], [design], [0])
-    trainer = Trainer.resume(jumper_run, task=JumperTask())
+    trainer = load_run(jumper_run, task=JumperTask())
     for _ in range(r["frames"]):
         env.step([0], trainer.policy.act("control", env.observe([0]), True, None)[0])
     red = (frames[-1][6, :, 0] > 150) & (frames[-1][6, :, 1] < 80)

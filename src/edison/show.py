@@ -1,7 +1,7 @@
 """Pictures and animations of the best designs of a training run.
 
-``show_run(DIR)`` rebuilds a run from its folder and newest checkpoint
-(:meth:`~edison.core.trainer.Trainer.resume`) and writes into ``DIR/show/`` (or ``out_dir``):
+``show_run(DIR)`` loads a run from its folder and newest checkpoint
+(:func:`~edison.runs.load_run`, no training machinery) and writes into ``DIR/show/`` (or ``out_dir``):
 
 ``design_{k}.png``  the ``k``-th best design, ``k = 1..top``;
 ``best.gif``        the trained control policy operating the best design with mode actions
@@ -219,7 +219,7 @@ def _check_args(top, frames, fps, size, episode_seed) -> tuple[int, int, float, 
 
 def _load(run_dir: Path, task: Any):
     from edison.core.checkpoint import CheckpointError, list_checkpoints
-    from edison.core.trainer import Trainer
+    from edison.runs import load_run
 
     if not run_dir.exists():
         raise ValueError(f"{run_dir} does not exist")
@@ -230,7 +230,7 @@ def _load(run_dir: Path, task: Any):
     if not list_checkpoints(run_dir):
         raise ValueError(f"{run_dir} has no checkpoint (checkpoints/ckpt_*.pt) yet: nothing to show")
     try:
-        return Trainer.resume(run_dir, task=task)
+        return load_run(run_dir, task=task)
     except CheckpointError as err:
         raise ValueError(f"cannot show {run_dir}: {err}") from None
 

@@ -1,6 +1,6 @@
 """DesignBuffer: the best designs found so far, with values that follow the improving policy.
 
-Rules (``docs/method.md``):
+Rules:
 
 - capacity ``N``; starts as ``{(d_null, 0)}``;
 - insert ``(d, G)``: a design already stored (same canonical key) has its value refreshed by an
@@ -22,6 +22,8 @@ from dataclasses import dataclass
 from typing import Any, Callable, Hashable
 
 import numpy as np
+
+from edison.core.checks import check_int
 
 
 def sampling_probs(values: np.ndarray, temperature: float) -> np.ndarray:
@@ -46,8 +48,7 @@ class Entry:
 
 class DesignBuffer:
     def __init__(self, capacity: int, temperature: float, ema: float, key_fn: Callable[[Any], Hashable]):
-        if capacity < 1:
-            raise ValueError(f"buffer capacity must be >= 1 (got {capacity})")
+        check_int("buffer capacity", capacity, 1)
         if temperature <= 0:
             raise ValueError(f"buffer temperature must be > 0 (got {temperature})")
         if not 0 < ema <= 1:

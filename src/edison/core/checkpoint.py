@@ -12,7 +12,6 @@ import json
 import os
 import pickle
 import re
-import signal
 from pathlib import Path
 from typing import Any
 
@@ -32,22 +31,17 @@ class OutputError(RuntimeError):
     intact checkpoint."""
 
 
-#: Fault injection for the crash tests: a process whose environment names a file here kills
-#: itself (SIGKILL) halfway through writing that file, leaving a half-written temporary file.
-KILL_DURING_WRITE = "EDISON_KILL_DURING_WRITE"
+def temporary_path(path: Path) -> Path:
+    """The temporary sibling this process writes ``path`` into: ``.NAME.tmpPID``."""
+    return path.with_name(f".{path.name}.tmp{os.getpid()}")
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp = temporary_path(path)
     try:
         with open(tmp, "wb") as f:
-            if os.environ.get(KILL_DURING_WRITE) == path.name:
-                f.write(data[: len(data) // 2])
-                f.flush()
-                os.fsync(f.fileno())
-                os.kill(os.getpid(), signal.SIGKILL)
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
@@ -78,8 +72,9 @@ def checkpoint_path(run_dir: Path, iteration: int) -> Path:
 
 
 def remove_stale_temporaries(folder: Path) -> list[Path]:
-    """Delete the temporary files that writers killed mid-write left behind (``.NAME.tmpPID``
-    whose process is gone), anywhere under ``folder``. Returns what was removed."""
+    """Delete the temporary files that writers killed mid-write left behind (see
+    :func:`temporary_path`; those whose process is gone), anywhere under ``folder``. Returns what
+    was removed."""
     removed = []
     for p in Path(folder).rglob(".*.tmp*"):
         pid = p.name.rpartition(".tmp")[2]
@@ -145,3 +140,27 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     if state.get("version") != VERSION:
         raise CheckpointError(f"{path} has checkpoint version {state.get('version')}, this edison reads {VERSION}")
     return state
+
+
+def check_policy_state(current: dict[str, Any], saved: Any, checkpoint: Any) -> None:
+    """The checkpoint's policy weights ``saved`` have the parameters of the policy whose state is
+    ``current``, each of its shape; else :class:`CheckpointError` naming the first that differs."""
+    if not isinstance(saved, dict):
+        raise CheckpointError(f"checkpoint {checkpoint} holds no policy weights; it is not a run's checkpoint")
+    where = f"checkpoint {checkpoint} belongs to another network (a run of another task or config)"
+    for name, value in current.items():
+        if name not in saved:
+            raise CheckpointError(f"{where}: it has no parameter {name!r}, which this run's network has")
+        old = saved[name]
+        if torch.is_tensor(value) and torch.is_tensor(old) and old.shape != value.shape:
+            raise CheckpointError(f"{where}: parameter {name!r} has shape {list(old.shape)} there, "
+                                  f"{list(value.shape)} in this run's network")
+    extra = [k for k in saved if k not in current]
+    if extra:
+        raise CheckpointError(f"{where}: its parameter {extra[0]!r} is not in this run's network")
+
+
+def mismatch(checkpoint: Any, err: Exception) -> CheckpointError:
+    """The error of a checkpoint whose state does not load into this run (``err`` from loading it)."""
+    first = (str(err).strip().splitlines() or [""])[0]
+    return CheckpointError(f"checkpoint {checkpoint} does not match this run ({type(err).__name__}: {first})")

@@ -27,6 +27,8 @@ from typing import Any, Callable, Hashable, Mapping, Protocol, Sequence
 
 import numpy as np
 
+from edison.core.checks import check_int  # noqa: F401  (tasks check their arguments with it)
+
 Obs = dict[str, np.ndarray]
 """A batch of observations: arrays that share their leading (batch) dimension."""
 
@@ -47,17 +49,6 @@ class RenderError(RuntimeError):
 class RenderUnavailable(RenderError):
     """Raised by :meth:`ControlEnv.render` where nothing can be drawn in this process (no OpenGL,
     say); the message says why and what to change. A caller should not ask again."""
-
-
-def check_int(name: str, value: Any, lo: int, hi: int, why: str = "") -> int:
-    """``value`` as an int in ``[lo, hi]``, else ``ValueError`` naming ``name`` (for task
-    arguments: integers only, not booleans or floats; ``why`` explains the bound)."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be an integer; got {value!r}")
-    if not lo <= value <= hi:
-        reason = f" ({why})" if why else ""
-        raise ValueError(f"{name} must be in {lo}..{hi}{reason}; got {value}")
-    return int(value)
 
 
 @dataclass

@@ -49,6 +49,7 @@ import torch
 from torch import nn
 from torch_geometric.nn import GraphConv
 
+from edison.models.categorical import choose, masked_logits
 from edison.tasks.robots.body import STAGES
 SKELETON_CHOICES = 3
 ATTRIBUTE_DIM = 5
@@ -62,8 +63,8 @@ def _tanh_by_sigmoid(x: torch.Tensor) -> torch.Tensor:
 
 
 class _Tanh(torch.autograd.Function):
-    """tanh as ``2·sigmoid(2x) − 1``: the same function (within 2e-7) at a third of the cost of
-    ``torch.tanh`` on CPU, whose vectorised tanh is several times slower than its sigmoid."""
+    """tanh as ``2·sigmoid(2x) − 1`` (within 2e-7 of ``torch.tanh``), with tanh's own backward.
+    ``benchmarks/gnn_timing.py`` compares its cost with ``torch.tanh``'s on this machine."""
 
     @staticmethod
     def forward(ctx, x):
@@ -77,11 +78,11 @@ class _Tanh(torch.autograd.Function):
         return torch.ops.aten.tanh_backward(grad, y)
 
 
-_SMALL = 16384  # below this many elements the autograd.Function's own overhead is the larger cost
+_SMALL = 16384  # tensors of fewer elements (and tensors not on the CPU) go to torch.tanh
 
 
 def tanh(x: torch.Tensor) -> torch.Tensor:
-    """``torch.tanh``, computed faster on large tensors (see :class:`_Tanh`)."""
+    """``torch.tanh``, computed through sigmoid on large CPU tensors (see :class:`_Tanh`)."""
     if x.numel() < _SMALL or x.device.type != "cpu":
         return torch.tanh(x)
     if torch.is_grad_enabled() and x.requires_grad:
@@ -478,7 +479,7 @@ class GraphPolicy(nn.Module):
         asked, the entropy."""
         ent = None
         if stage == "skeleton":
-            logp_all = torch.log_softmax(_masked_logits(out, mask), dim=-1)
+            logp_all = torch.log_softmax(masked_logits(out, mask), dim=-1)
             lp = logp_all.gather(-1, a.long().unsqueeze(-1)).squeeze(-1)
             if entropy:
                 ent = -torch.where(mask, logp_all.exp() * logp_all, torch.zeros_like(logp_all)).sum(-1)
@@ -513,7 +514,7 @@ class GraphPolicy(nn.Module):
         g, out, mask, value = self._forward(stage, obs)
         res = {"value": value}
         if stage == "skeleton":
-            res["logits"] = _scatter_back(_masked_logits(out, mask), g)
+            res["logits"] = _scatter_back(masked_logits(out, mask), g)
         else:
             res["mean"] = _scatter_back(out if stage == "attribute" else out.squeeze(-1), g)
             res["log_std"] = self.log_std[stage]
@@ -537,13 +538,7 @@ class GraphPolicy(nn.Module):
             raise ValueError("sampling needs a torch.Generator")
         g, out, mask, _ = self._forward(stage, obs, counted_only=True, critic=False)
         if stage == "skeleton":
-            logp_all = torch.log_softmax(_masked_logits(out, mask), dim=-1)
-            if deterministic:
-                a = logp_all.argmax(-1)
-            else:
-                # Gumbel-max sampling; forbidden choices (logit -1e9) are never drawn.
-                u = torch.rand(logp_all.shape, generator=generator).clamp_(1e-12, 1.0 - 1e-7)
-                a = (logp_all - torch.log(-torch.log(u))).argmax(-1)
+            a = choose(torch.log_softmax(masked_logits(out, mask), dim=-1), deterministic, generator)
         else:
             mean = out if stage == "attribute" else out.squeeze(-1)
             if deterministic:
@@ -561,8 +556,3 @@ class GraphPolicy(nn.Module):
     def value(self, stage: str, obs: Mapping[str, np.ndarray]) -> np.ndarray:
         *_, value = self._forward(stage, obs, actor=False)
         return value.numpy().astype(np.float64)
-
-
-def _masked_logits(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Forbidden choices pushed to a large negative number (not -inf: stays finite)."""
-    return torch.where(mask, logits, torch.full_like(logits, -1e9))

@@ -19,8 +19,8 @@ The default board, 5 wide and 12 tall, is one where the design decides the game,
 measurement (``benchmarks/tetris_designs.py``: the controller alone trained on each fixed design,
 100k steps, 2 seeds, results in ``benchmarks/results/tetris_designs/``): four T, four L or four J
 blocks are played to the time limit (128), while four O blocks (which an untrained controller
-survives longest with), four S, S Z S Z and the mixed designs top out (−69 to −88). On the old
-10 × 20 board almost any single piece type plays forever; it stays one set of task arguments
+survives longest with), four S, S Z S Z and the mixed designs top out (−69 to −88). On a
+10 × 20 board almost any single piece type plays forever; it is one set of task arguments
 away: ``width=10 height=20 null_blocks=["T","T","T","T"] design_steps=1`` (four T blocks, each
 tetromino one cell move away, one design step).
 """
@@ -32,7 +32,8 @@ from typing import Sequence
 
 import numpy as np
 
-from edison.core.task import ControlEnv, StepResult, check_int
+from edison.core.checks import as_slots, check_int
+from edison.core.task import ControlEnv, StepResult
 from edison.tasks.blocks import draw, pieces
 from edison.tasks.blocks.design import (
     DESIGN_CELLS,
@@ -41,7 +42,6 @@ from edison.tasks.blocks.design import (
     BlockDesign,
     BlockDesignTask,
     as_actions,
-    as_slots,
     check_reset_args,
     design_vector,
     group_slots,
@@ -73,8 +73,7 @@ class TetrisEnv(ControlEnv):
     """``num_envs`` independent Tetris boards, stepped together in numpy."""
 
     def __init__(self, task: "TetrisTask", num_envs: int):
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1; got {num_envs}")
+        check_int("num_envs", num_envs, 1)
         self.task = task
         self.num_envs = n = int(num_envs)
         self.width = w = task.width
