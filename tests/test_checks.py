@@ -1,9 +1,9 @@
-"""The shared argument checks: integers in a range, a control env's slots."""
+"""The shared argument checks: integers in a range, finite numbers, a control env's slots."""
 
 import numpy as np
 import pytest
 
-from edison.core.checks import as_slots, check_int
+from edison.core.checks import as_slots, check_finite, check_int
 
 
 def test_check_int_takes_integers_in_range_only():
@@ -25,3 +25,14 @@ def test_slots_are_distinct_indices_of_the_env():
         as_slots([3], 3)
     with pytest.raises(ValueError, match="distinct"):
         as_slots([1, 1], 3)
+
+
+def test_check_finite_takes_numbers_and_names_what_is_wrong():
+    assert check_finite("w", 2) == 2.0 and check_finite("w", "1.5") == 1.5
+    with pytest.raises(ValueError, match=r"w must be a number; got 'abc'"):
+        check_finite("w", "abc")
+    with pytest.raises(ValueError, match=r"w must be a number; got None"):
+        check_finite("w", None)
+    for bad in (float("nan"), float("inf"), "-inf"):
+        with pytest.raises(ValueError, match="w must be finite"):
+            check_finite("w", bad)

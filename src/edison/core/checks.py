@@ -1,7 +1,9 @@
-"""Argument checks shared by the core, the tasks and the commands: integers in a range, env slots."""
+"""Argument checks shared by the core, the tasks and the commands: integers in a range, finite
+numbers, env slots."""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -22,6 +24,18 @@ def check_int(name: str, value: Any, lo: int, hi: int | None = None, why: str = 
     elif not lo <= value <= hi:
         raise ValueError(f"{name} must be in {lo}..{hi}{reason}; got {value}")
     return int(value)
+
+
+def check_finite(name: str, value: Any) -> float:
+    """``float(value)``, else ``ValueError`` naming ``name``: ``NAME must be a number; got VALUE``
+    or ``NAME must be finite; got VALUE``."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number; got {value!r}") from None
+    if not math.isfinite(out):
+        raise ValueError(f"{name} must be finite; got {value}")
+    return out
 
 
 def as_slots(slots: Any, num_envs: int) -> np.ndarray:

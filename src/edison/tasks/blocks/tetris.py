@@ -32,7 +32,7 @@ from typing import Sequence
 
 import numpy as np
 
-from edison.core.checks import as_slots, check_int
+from edison.core.checks import as_slots, check_finite, check_int
 from edison.core.task import ControlEnv, StepResult
 from edison.tasks.blocks import draw, pieces
 from edison.tasks.blocks.design import (
@@ -233,12 +233,7 @@ class TetrisTask(BlockDesignTask):
         check_int("width", width, 3, MAX_WIDTH, "a rotated block can be 3 cells wide; the board is observed cell by cell")
         check_int("height", height, 4, MAX_HEIGHT, "a rotated block can be 3 cells tall and needs room to land")
         check_int("max_placements", max_placements, 1, 10**6, "it is the episode's time limit")
-        try:
-            topout_penalty = float(topout_penalty)
-        except (TypeError, ValueError):
-            raise ValueError(f"topout_penalty must be a number; got {topout_penalty!r}") from None
-        if not np.isfinite(topout_penalty):
-            raise ValueError(f"topout_penalty must be finite; got {topout_penalty}")
+        topout_penalty = check_finite("topout_penalty", topout_penalty)
         self.width = int(width)
         self.height = int(height)
         self.max_placements = int(max_placements)

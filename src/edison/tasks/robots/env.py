@@ -95,6 +95,7 @@ from typing import Any, Sequence
 import mujoco
 import numpy as np
 
+from edison.core.checks import check_finite, check_int
 from edison.core.task import ControlEnv, StepResult
 from edison.tasks.robots import mjcf
 from edison.tasks.robots.body import (
@@ -144,33 +145,14 @@ def sim_width(spec: RobotSpec | str) -> int:
     return kinematics(spec).sim_width
 
 
-def integer_at_least(name: str, value: Any, lo: int) -> int:
-    """``value`` as an ``int``; ``ValueError`` naming ``name`` unless it is an integer (not a
-    bool) ``>= lo``."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
-        raise ValueError(f"{name} must be an integer >= {lo}; got {value!r}")
-    return int(value)
-
-
-def finite_number(name: str, value: Any) -> float:
-    """``float(value)``; ``ValueError`` naming ``name`` unless it is a finite number."""
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number; got {value!r}") from None
-    if not math.isfinite(out):
-        raise ValueError(f"{name} must be finite; got {value}")
-    return out
-
-
 def reward_weights(spec: RobotSpec, forward_weight: Any = 1.0, alive_bonus: Any = None,
                    ctrl_cost: Any = None) -> tuple[float, float, float]:
     """``(forward_weight, alive_bonus, ctrl_cost)`` checked finite, ``None`` standing for the
     spec's ``alive_bonus`` / ``ctrl_cost``."""
     return (
-        finite_number("forward_weight", forward_weight),
-        finite_number("alive_bonus", spec.alive_bonus if alive_bonus is None else alive_bonus),
-        finite_number("ctrl_cost", spec.ctrl_cost if ctrl_cost is None else ctrl_cost),
+        check_finite("forward_weight", forward_weight),
+        check_finite("alive_bonus", spec.alive_bonus if alive_bonus is None else alive_bonus),
+        check_finite("ctrl_cost", spec.ctrl_cost if ctrl_cost is None else ctrl_cost),
     )
 
 
@@ -407,10 +389,10 @@ class RobotEnv(ControlEnv):
         alive_bonus: float | None = None,
         ctrl_cost: float | None = None,
     ):
-        integer_at_least("num_envs", num_envs, 1)
-        integer_at_least("max_episode_steps", max_episode_steps, 1)
-        failure_penalty = finite_number("failure_penalty", failure_penalty)
-        integer_at_least("cache_size", cache_size, 0)
+        check_int("num_envs", num_envs, 1)
+        check_int("max_episode_steps", max_episode_steps, 1)
+        failure_penalty = check_finite("failure_penalty", failure_penalty)
+        check_int("cache_size", cache_size, 0)
         _route_mujoco_warnings()
         self.spec = s = get_spec(spec)
         self.kinematics = kin = kinematics(s)

@@ -32,6 +32,7 @@ from typing import Any, Hashable, Sequence
 
 import numpy as np
 
+from edison.core.checks import check_finite, check_int
 from edison.core.task import DesignError, DesignTask
 from edison.tasks.robots import body as rb
 from edison.tasks.robots.env import (
@@ -39,9 +40,7 @@ from edison.tasks.robots.env import (
     DEPTH_FEATURES,
     N_ATTRS,
     RobotEnv,
-    finite_number,
     graph_observation,
-    integer_at_least,
     reward_weights,
     sim_width,
 )
@@ -96,13 +95,13 @@ class RobotTask(DesignTask):
     ):
         self.spec = s = get_spec(spec)
         self.name = s.name
-        self.skeleton_steps = integer_at_least("skeleton_steps", skeleton_steps, 0)
-        self.attribute_steps = integer_at_least(
+        self.skeleton_steps = check_int("skeleton_steps", skeleton_steps, 0)
+        self.attribute_steps = check_int(
             "attribute_steps", s.attribute_steps if attribute_steps is None else attribute_steps, 0
         )
         self.design_steps = self.skeleton_steps + self.attribute_steps
-        self.max_episode_steps = integer_at_least("max_episode_steps", max_episode_steps, 1)
-        self.failure_penalty = finite_number("failure_penalty", failure_penalty)
+        self.max_episode_steps = check_int("max_episode_steps", max_episode_steps, 1)
+        self.failure_penalty = check_finite("failure_penalty", failure_penalty)
         self.forward_weight, self.alive_bonus, self.ctrl_cost = reward_weights(
             s, forward_weight, alive_bonus, ctrl_cost
         )
