@@ -95,7 +95,7 @@ from typing import Any, Sequence
 import mujoco
 import numpy as np
 
-from edison.core.checks import check_finite, check_int
+from edison.core.checks import as_slots, check_finite, check_int
 from edison.core.task import ControlEnv, StepResult
 from edison.tasks.robots import mjcf
 from edison.tasks.robots.body import (
@@ -492,16 +492,8 @@ class RobotEnv(ControlEnv):
         return qadr, vadr
 
     # -- ControlEnv ----------------------------------------------------------------------------------
-    def _as_slots(self, slots: Any) -> np.ndarray:
-        s = np.asarray(slots, dtype=np.int64).reshape(-1)
-        if s.size and (s.min() < 0 or s.max() >= self.num_envs):
-            raise ValueError(f"slots must lie in 0..{self.num_envs - 1}; got {s.min()}..{s.max()}")
-        if s.size > 1 and np.unique(s).size != s.size:
-            raise ValueError(f"slots must be distinct; got {s.tolist()}")
-        return s
-
     def reset(self, slots: Any, designs: Sequence[Any], seeds: Sequence[int]) -> None:
-        sl = self._as_slots(slots)
+        sl = as_slots(slots, self.num_envs)
         if len(designs) != sl.size or len(seeds) != sl.size:
             raise ValueError(
                 f"reset needs one design and one seed per slot; got {sl.size} slots, {len(designs)} designs, "
@@ -547,7 +539,7 @@ class RobotEnv(ControlEnv):
         self._sim[slot] = (model, data, data.ctrl, data.qpos, data.qvel, qrow, vrow, data.warning.number, c.n)
 
     def observe(self, slots: Any) -> dict[str, np.ndarray]:
-        sl = self._as_slots(slots)
+        sl = as_slots(slots, self.num_envs)
         b = sl.size
         S = self.sim_width
         nodes = self._nodes[sl]  # a copy
@@ -579,7 +571,7 @@ class RobotEnv(ControlEnv):
         return np.clip(a, -1.0, 1.0)
 
     def step(self, slots: Any, actions: Any) -> StepResult:
-        sl = self._as_slots(slots)
+        sl = as_slots(slots, self.num_envs)
         a = self._actions(actions, sl.size)
         if not self._running[sl].all():
             bad = sl[~self._running[sl]].tolist()
