@@ -1,10 +1,11 @@
-"""Costs of the graph policy on one thread: a PPO minibatch step, a rollout ``act()``, and its tanh.
+"""Costs of the graph policy on one thread: a PPO minibatch step, a rollout ``act()``, and tanh.
 
 - the PPO step: ``evaluate`` + backward + Adam on the control stage, 2048 random robots of 2 to
   13 bodies (about 7 on average);
 - ``act()`` on 32 such robots (a rollout's batched policy call);
-- ``edison.models.gnn.tanh`` against ``torch.tanh`` on tensors of several sizes, forward and
-  forward + backward: the policy computes tanh through sigmoid from ``gnn._SMALL`` elements on.
+- ``torch.tanh`` (what the policy uses) against tanh computed as ``2·sigmoid(2x) − 1`` (what it
+  used before torch 2.13, when that was faster) on tensors of several sizes, forward and
+  forward + backward.
 
     python benchmarks/gnn_timing.py
 """
@@ -18,7 +19,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from edison.models import gnn
 from edison.models.gnn import GraphPolicy
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -62,10 +62,15 @@ def policy_costs() -> None:
     print(f"act() on 32 robots: {best_ms(lambda: pol.act('control', small, False, gen), 30):.2f} ms")
 
 
+def tanh_by_sigmoid(x: torch.Tensor) -> torch.Tensor:
+    """tanh as ``2·sigmoid(2x) − 1`` (autograd differentiates the three operations)."""
+    return torch.sigmoid(x * 2.0) * 2.0 - 1.0
+
+
 def tanh_costs() -> None:
-    print(f"tanh (ms, best of 20); the policy's tanh goes through sigmoid from {gnn._SMALL} elements on")
-    print(f"{'elements':>10} {'torch fwd':>10} {'edison fwd':>11} {'torch f+b':>10} {'edison f+b':>11}")
-    for n in (4096, gnn._SMALL, 65536, 262144, 1048576):
+    print("tanh (ms, best of 20): torch.tanh against 2·sigmoid(2x) − 1")
+    print(f"{'elements':>10} {'tanh fwd':>10} {'sigmoid fwd':>12} {'tanh f+b':>10} {'sigmoid f+b':>12}")
+    for n in (4096, 16384, 65536, 262144, 1048576):
         x = torch.randn(n // 64, 64)
         xg = x.clone().requires_grad_(True)
 
@@ -74,10 +79,10 @@ def tanh_costs() -> None:
 
         with torch.no_grad():
             t_fwd = best_ms(lambda: torch.tanh(x), 20)
-            e_fwd = best_ms(lambda: gnn.tanh(x), 20)
+            s_fwd = best_ms(lambda: tanh_by_sigmoid(x), 20)
         t_fb = best_ms(fwd_bwd(torch.tanh), 20)
-        e_fb = best_ms(fwd_bwd(gnn.tanh), 20)
-        print(f"{n:>10} {t_fwd:>10.3f} {e_fwd:>11.3f} {t_fb:>10.3f} {e_fb:>11.3f}")
+        s_fb = best_ms(fwd_bwd(tanh_by_sigmoid), 20)
+        print(f"{n:>10} {t_fwd:>10.3f} {s_fwd:>12.3f} {t_fb:>10.3f} {s_fb:>12.3f}")
 
 
 if __name__ == "__main__":

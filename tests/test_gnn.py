@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from edison.core.ppo import PPOBatch, PPOSettings, StageBatch, ppo_update
-from edison.models.gnn import GraphPolicy, GraphStack, RunningNorm, _gather_nodes, build_graph, tanh
+from edison.models.gnn import GraphPolicy, GraphStack, RunningNorm, _gather_nodes, build_graph
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors: one thread is fastest and steadiest
 
@@ -116,7 +116,8 @@ def test_graph_edges_and_receptive_field(policy):
     obs = random_obs(np.random.default_rng(2), "control", [6])
     obs["parent"][0, :6] = [-1, 0, 1, 2, 3, 4]  # a chain: node k is k hops from the root
     g = build_graph(obs)
-    edges = set(map(tuple, g.edge_index.T.tolist()))
+    body = g.valid.tolist()  # nodes are numbered by slot: node i is body valid[i] of the one graph
+    edges = {(body[a], body[b]) for a, b in g.edge_index.T.tolist()}
     assert edges == {(k, k - 1) for k in range(1, 6)} | {(k - 1, k) for k in range(1, 6)}
     base = heads_of(policy, "control", obs)
     for node, reaches in [(3, True), (4, False), (5, False)]:
@@ -483,16 +484,19 @@ def test_counted_only_evaluation_equals_the_full_forward(policy, partial_always)
     policy.zero_grad()
 
 
-@pytest.mark.parametrize("shape", [(3, 5), (400, 64), (2048, 512)])
-def test_fast_tanh_equals_torch_tanh(shape):
-    x = (torch.randn(*shape, generator=torch.Generator().manual_seed(2)) * 3).requires_grad_()
-    y_ref = torch.tanh(x)
-    y = tanh(x)
-    torch.testing.assert_close(y, y_ref, rtol=0, atol=3e-7)
-    g = torch.randn(*shape, generator=torch.Generator().manual_seed(3))
-    (gx_ref,) = torch.autograd.grad(y_ref, x, g)
-    (gx,) = torch.autograd.grad(y, x, g)
-    torch.testing.assert_close(gx, gx_ref, rtol=0, atol=3e-6)
-    with torch.no_grad():
-        torch.testing.assert_close(tanh(x), y_ref, rtol=0, atol=3e-7)
-    assert torch.equal(tanh(torch.tensor([0.0, 50.0, -50.0])), torch.tensor([0.0, 1.0, -1.0]))
+
+
+def test_nodes_are_numbered_by_slot_and_cover_every_valid_body():
+    """build_graph numbers nodes by slot (stable), which the joint-specialised layers rely on."""
+    obs = random_obs(np.random.default_rng(5), "control", [3, 8, 1, 5, 8])
+    g = build_graph(obs)
+    flat_slot = obs["slot"].reshape(-1)
+    assert sorted(g.valid.tolist()) == np.flatnonzero(obs["node_mask"].reshape(-1)).tolist()
+    assert g.slot.tolist() == flat_slot[g.valid.numpy()].tolist() == sorted(g.slot.tolist())
+    for a, b in zip(g.valid.tolist(), g.valid.tolist()[1:]):  # stable: within a slot, graph order
+        assert flat_slot[a] < flat_slot[b] or a < b
+    assert (g.valid[g.root] == torch.arange(5) * MAX_NODES).all()
+    assert g.batch.tolist() == (g.valid // MAX_NODES).tolist()
+    from edison.models.gnn import SlotRuns
+    with pytest.raises(ValueError, match="sorted by slot"):
+        SlotRuns.of(torch.tensor([0, 2, 1]))

@@ -95,7 +95,7 @@ def _t2a_gnn_simple(stack, x, edge_index):
 
 
 def test_input_linear_without_activation_in_actors_and_critic():
-    from edison.models.gnn import SlotGroups, build_graph
+    from edison.models.gnn import SlotRuns, build_graph
     from test_gnn import random_obs, tensors
 
     pol = GraphPolicy(NODE_DIMS, 8, seed=1)
@@ -115,7 +115,7 @@ def test_input_linear_without_activation_in_actors_and_critic():
         with torch.no_grad():
             heads = pol.heads(stage, tensors(obs))
             h = _t2a_gnn_simple(actor.gnn, actor.norm(x), g.edge_index)
-            want = actor.head(h, SlotGroups.of(g.slot))
+            want = actor.head(h, SlotRuns.of(g.slot))
             got = heads["logits" if stage == "skeleton" else "mean"].reshape(g.num_graphs * g.width, -1)[g.valid]
             torch.testing.assert_close(got, want.reshape(got.shape), rtol=1e-5, atol=1e-6)
             c = pol.critic
@@ -170,7 +170,7 @@ def test_critic_columns_keep_one_layout_at_every_stage():
         assert c.shape == (r.n_bodies, width + T2A_FLAG)
         if stage == "control":
             ctrl_in = c
-            np.testing.assert_array_equal(c[:, :width], control["nodes"][0, : r.n_bodies])
+            np.testing.assert_array_equal(c[:, :width], control["nodes"][0, g.valid.numpy()])  # node i: body valid[i]
         else:  # the design actor's input is [depth, design]; the critic's puts them in place
             np.testing.assert_array_equal(c[:, depth], x[:, :T2A_ATTR_FIXED].numpy())
             np.testing.assert_array_equal(c[:, sim], 0.0)

@@ -57,46 +57,6 @@ OUT_DIMS = {"skeleton": SKELETON_CHOICES, "attribute": ATTRIBUTE_DIM, "control":
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
-def _tanh_by_sigmoid(x: torch.Tensor) -> torch.Tensor:
-    """tanh as ``2·sigmoid(2x) − 1`` (no autograd: in place on a new tensor)."""
-    return torch.sigmoid_(x * 2.0).mul_(2.0).sub_(1.0)
-
-
-class _Tanh(torch.autograd.Function):
-    """tanh as ``2·sigmoid(2x) − 1`` (within 2e-7 of ``torch.tanh``), with tanh's own backward.
-    ``benchmarks/gnn_timing.py`` compares its cost with ``torch.tanh``'s on this machine."""
-
-    @staticmethod
-    def forward(ctx, x):
-        y = _tanh_by_sigmoid(x)
-        ctx.save_for_backward(y)
-        return y
-
-    @staticmethod
-    def backward(ctx, grad):
-        (y,) = ctx.saved_tensors
-        return torch.ops.aten.tanh_backward(grad, y)
-
-
-_SMALL = 16384  # tensors of fewer elements (and tensors not on the CPU) go to torch.tanh
-
-
-def tanh(x: torch.Tensor) -> torch.Tensor:
-    """``torch.tanh``, computed through sigmoid on large CPU tensors (see :class:`_Tanh`)."""
-    if x.numel() < _SMALL or x.device.type != "cpu":
-        return torch.tanh(x)
-    if torch.is_grad_enabled() and x.requires_grad:
-        return _Tanh.apply(x)
-    return _tanh_by_sigmoid(x)
-
-
-class Tanh(nn.Module):
-    """:func:`tanh` as a module (holds no parameters, so state dicts are those of ``nn.Tanh``)."""
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return tanh(x)
-
-
 class RunningNorm(nn.Module):
     """Per-feature running mean/variance normalisation with clipping.
 
@@ -145,8 +105,9 @@ class SlotMLP(nn.Module):
     an ``nn.Linear`` of the same shape. They are stored transposed, ``[num_slots, in, out]``, for
     ``h @ w``.
 
-    Nodes are sorted by slot once; each slot present then runs its contiguous block through its
-    own layers (a loop over slots, never over graphs).
+    The nodes come sorted by slot (:func:`build_graph` numbers them so): each slot present runs
+    its contiguous block of rows through its own layers (a loop over slots, never over graphs),
+    with no gather before and no scatter after.
     """
 
     def __init__(self, in_dim: int, hidden: Sequence[int], out_dim: int, num_slots: int, out_scale: float = 0.1):
@@ -168,9 +129,12 @@ class SlotMLP(nn.Module):
             self.weights.append(nn.Parameter(w))
             self.biases.append(nn.Parameter(b))
 
-    def forward(self, x: torch.Tensor, groups: "SlotGroups") -> torch.Tensor:
-        if groups.slots and (groups.slots[0] < 0 or groups.slots[-1] >= self.num_slots):
-            raise ValueError(f"slots must lie in [0, {self.num_slots}), got {list(groups.slots)}")
+    def forward(self, x: torch.Tensor, runs: "SlotRuns") -> torch.Tensor:
+        """``[M, out]`` for the rows ``x`` ``[M, in]``, sorted by slot as ``runs`` says."""
+        if sum(runs.counts) != x.shape[0]:
+            raise ValueError(f"the slot runs cover {sum(runs.counts)} rows, the input has {x.shape[0]}")
+        if runs.slots and (runs.slots[0] < 0 or runs.slots[-1] >= self.num_slots):
+            raise ValueError(f"slots must lie in [0, {self.num_slots}), got {list(runs.slots)}")
         if torch.is_grad_enabled():
             # unbind once per layer: its backward stacks the per-slot gradients in one operation
             # (indexing w[s] per slot would allocate a full-size zero gradient per slot).
@@ -178,35 +142,31 @@ class SlotMLP(nn.Module):
         else:  # no backward: index only the slots present
             layers = list(zip(self.weights, self.biases))
         last = len(layers) - 1
-        # split (not slices) and index_select (not indexing): their backward passes are one cat
-        # and one index_add, where slices would each fill a zeroed copy of the whole input
+        # split (not slices): its backward is one cat, where slices would each fill a zeroed
+        # copy of the whole input
         outs = []
-        for s, h in zip(groups.slots, x.index_select(0, groups.order).split(groups.counts)):
+        for s, h in zip(runs.slots, x.split(runs.counts)):
             for i, (w, b) in enumerate(layers):
                 h = torch.addmm(b[s], h, w[s])
                 if i < last:
-                    h = tanh(h)
+                    h = torch.tanh(h)
             outs.append(h)
-        out_sorted = torch.cat(outs) if outs else x.new_zeros(0, self.weights[-1].shape[-1])
-        return out_sorted.index_select(0, groups.inverse)
+        return torch.cat(outs) if outs else x.new_zeros(0, self.weights[-1].shape[-1])
 
 
-class SlotGroups(NamedTuple):
-    """The nodes of a batch grouped by slot: ``order`` sorts them by slot (stable), ``slots`` and
-    ``counts`` list the slots present with their node counts, ``inverse`` undoes ``order``."""
+class SlotRuns(NamedTuple):
+    """Rows sorted by slot, as runs: the slots present (ascending) and their row counts."""
 
-    order: torch.Tensor
     slots: tuple[int, ...]
     counts: tuple[int, ...]
-    inverse: torch.Tensor
 
     @staticmethod
-    def of(slot: torch.Tensor) -> "SlotGroups":
-        order = torch.argsort(slot, stable=True)
-        slots, counts = torch.unique_consecutive(slot[order], return_counts=True)
-        inverse = torch.empty_like(order)
-        inverse[order] = torch.arange(order.numel(), device=order.device)
-        return SlotGroups(order, tuple(slots.tolist()), tuple(counts.tolist()), inverse)
+    def of(slot: torch.Tensor) -> "SlotRuns":
+        """The runs of ``slot`` ``[M]``, which must be sorted (ascending)."""
+        if slot.numel() > 1 and not bool((slot[1:] >= slot[:-1]).all()):
+            raise ValueError("the rows must be sorted by slot (build_graph numbers nodes so)")
+        slots, counts = torch.unique_consecutive(slot, return_counts=True)
+        return SlotRuns(tuple(slots.tolist()), tuple(counts.tolist()))
 
 
 class GraphStack(nn.Module):
@@ -286,8 +246,8 @@ class StageActor(nn.Module):
         GraphConv layer and the head), the other rows being zeros."""
         h = self.norm(x)
         if rows is None:
-            return self.head(self.gnn(h, edge_index), SlotGroups.of(slot))
-        out = self.head(self.gnn(h, edge_index, at=rows), SlotGroups.of(slot[rows]))
+            return self.head(self.gnn(h, edge_index), SlotRuns.of(slot))
+        out = self.head(self.gnn(h, edge_index, at=rows), SlotRuns.of(slot[rows]))
         return out.new_zeros(x.shape[0], out.shape[1]).index_copy(0, rows, out)
 
 
@@ -301,7 +261,7 @@ class GraphCritic(nn.Module):
         layers: list[nn.Module] = []
         d = gnn_dim
         for h in hidden:
-            layers += [nn.Linear(d, h), Tanh()]
+            layers += [nn.Linear(d, h), nn.Tanh()]
             d = h
         out = nn.Linear(d, 1)
         with torch.no_grad():
@@ -315,16 +275,17 @@ class GraphCritic(nn.Module):
 
 
 class Graph(NamedTuple):
-    """A batch of trees flattened into one graph of its ``M`` valid nodes."""
+    """A batch of trees flattened into one graph of its ``M`` valid nodes, numbered by slot
+    (stable: within a slot, graph after graph), so that the joint-specialised layers read each
+    slot's nodes as one contiguous block."""
 
     num_graphs: int  # B
     width: int  # N
-    valid: torch.Tensor  # int64 [M]: positions of the valid nodes in the flattened [B * N]
+    valid: torch.Tensor  # int64 [M]: node i's position in the flattened [B * N]
     batch: torch.Tensor  # int64 [M]: graph of each node
     edge_index: torch.Tensor  # int64 [2, E]: parent<->child, both directions
     root: torch.Tensor  # int64 [B]: node index of each graph's root
-    slot: torch.Tensor  # int64 [M]
-
+    slot: torch.Tensor  # int64 [M], ascending
 
 
 def build_graph(obs: Mapping[str, Any]) -> Graph:
@@ -336,12 +297,14 @@ def build_graph(obs: Mapping[str, Any]) -> Graph:
     if b and not bool(mask[:, 0].all()):
         raise ValueError("node 0 (the root) must be valid in every graph")
     flat = mask.reshape(-1)
-    valid = flat.nonzero().squeeze(1)
-    node_id = torch.cumsum(flat, 0) - 1  # node index of each flat position (meaningful where valid)
+    slot_flat = torch.as_tensor(obs["slot"]).long().reshape(-1)
+    positions = flat.nonzero().squeeze(1)
+    valid = positions[torch.argsort(slot_flat[positions], stable=True)]
+    node_id = torch.full_like(slot_flat, -1)  # node index of each flat position (where valid)
+    node_id[valid] = torch.arange(valid.numel(), device=valid.device)
     batch = torch.div(valid, n, rounding_mode="floor")
     parent = torch.as_tensor(obs["parent"]).long().reshape(-1)[valid]
-    has_parent = parent >= 0
-    child = has_parent.nonzero().squeeze(1)
+    child = (parent >= 0).nonzero().squeeze(1)
     if child.numel() and not bool((parent[child] < n).all()):
         raise ValueError("parent indices must lie within the graph")
     parent_pos = batch[child] * n + parent[child]
@@ -350,8 +313,7 @@ def build_graph(obs: Mapping[str, Any]) -> Graph:
     par = node_id[parent_pos]
     edge_index = torch.stack([torch.cat([child, par]), torch.cat([par, child])])
     root = node_id[torch.arange(b, device=mask.device) * n]
-    slot = torch.as_tensor(obs["slot"]).long().reshape(-1)[valid]
-    return Graph(b, n, valid, batch, edge_index, root, slot)
+    return Graph(b, n, valid, batch, edge_index, root, slot_flat[valid])
 
 
 def _segment_sum(values: torch.Tensor, batch: torch.Tensor, num_graphs: int) -> torch.Tensor:
