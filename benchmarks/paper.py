@@ -77,8 +77,8 @@ def experiments(seeds: int | None = None, steps: int | None = None, tasks: list[
         title="Ablations (paper Fig. 7 / 18)",
         description="EDiSon without the bandit (fixed p = 0.5), without exploitation (p = 1: always from scratch), "
                     "without exploration (p = 0: always from the buffer) and without re-evaluating the buffer.",
-        cells=grid(abl_tasks, [EDISON, Arm("no-bandit", "fixed:0.5"), Arm("no-exploitation", "fixed:1.0"),
-                               Arm("no-exploration", "fixed:0.0"),
+        cells=grid(abl_tasks, [EDISON, Arm("no-bandit", "fixed:0.5"), Arm("no-exploitation", "transform2act"),
+                               Arm("no-exploration", "exploit"),
                                Arm("no-reevaluation", "edison", ("reeval_every=0",))],
                    seeds or 3, _steps(abl_tasks, ROBOT_STEPS, BLOCK_STEPS, steps)))
     ptime = Experiment(
@@ -139,7 +139,12 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     failed = []
     if not args.report_only:
-        failed = run_experiment(exp, source, scratch, jobs=args.jobs, commit=args.commit)
+        # A run another experiment has finished with the same settings is copied, not redone
+        # (e.g. the block tasks' edison and fixed:0.5 runs in the ablations and the p sweep).
+        everything = experiments()
+        shared = [(everything[name], source.parent / name) for name in everything
+                  if name not in (exp.name, "ptime")]
+        failed = run_experiment(exp, source, scratch, jobs=args.jobs, commit=args.commit, shared=shared)
     report = write_experiment_report(exp, source, command, out=out, per_task_reports=exp.name != "ptime")
     print(f"report: {report}")
     if failed:

@@ -54,7 +54,8 @@ def test_paper_experiments_cover_the_papers_grids():
     abl = exps["ablations"]
     noreeval = [c for c in abl.cells if c.label == "no-reevaluation"]
     assert noreeval and all(c.arm.sets == ("reeval_every=0",) for c in noreeval)
-    assert {c.arm.method for c in abl.cells if c.label == "no-exploration"} == {"fixed:0.0"}
+    assert {c.arm.method for c in abl.cells if c.label == "no-exploration"} == {"exploit"}
+    assert {c.arm.method for c in abl.cells if c.label == "no-exploitation"} == {"transform2act"}
     assert all(c.label == "edison" for c in exps["ptime"].cells) and len(exps["ptime"].cells) == 4 * 3
     small = _paper().experiments(seeds=1, steps=1000, tasks=["tetris"])["blocks"]
     assert small.tasks == ["tetris"] and len(small.cells) == 4 and {c.steps for c in small.cells} == {1000}
@@ -121,3 +122,27 @@ def test_compare_calls_a_difference_within_the_spread_no_difference():
     assert compare([1, 2], [10, 12]) == "worse"
     assert compare([10, 14], [11, 13]) == "no difference"
     assert compare([10], [1, 2]) == "too few seeds"
+
+
+def test_a_run_another_grid_has_finished_is_copied_not_retrained(tmp_path):
+    arm = Arm("edison", "edison")
+    done_cell = Cell("tetris", arm, 0, 1500)
+    first = Experiment("first", "First", "", (done_cell,))
+    first_results = tmp_path / "first"
+    assert run_experiment(first, first_results, tmp_path / "scratch1", jobs=1, log=lambda m: None) == []
+    # another grid: the same run under another label, a run with an override (not the same), a new seed
+    same = Cell("tetris", Arm("with-bandit", "edison"), 0, 1500)
+    other_sets = Cell("tetris", Arm("no-reevaluation", "edison", ("reeval_every=0",)), 0, 1500)
+    longer = Cell("tetris", arm, 0, 1600)
+    second = Experiment("second", "Second", "", (same, other_sets, longer))
+    results, scratch = tmp_path / "second", tmp_path / "scratch2"
+    log: list[str] = []
+    assert run_experiment(second, results, scratch, jobs=1, log=log.append, shared=[(first, first_results)]) == []
+    assert any("tetris/with-bandit/seed0: the same run as first/tetris/runs/edison/seed0, copied" in m for m in log)
+    src, dst = done_cell.result_dir(first_results), same.result_dir(results)
+    assert (dst / "metrics.csv").read_bytes() == (src / "metrics.csv").read_bytes()
+    assert not same.scratch_dir(scratch).exists(), "copied, not trained"
+    assert other_sets.scratch_dir(scratch).is_dir() and longer.scratch_dir(scratch).is_dir()
+    assert json.loads((longer.result_dir(results) / "config.json").read_text())["steps"] == 1600
+    reeval = json.loads((other_sets.result_dir(results) / "config.json").read_text())["reeval_every"]
+    assert reeval == 0

@@ -114,6 +114,12 @@ class Cell:
             args += ["--task-arg", f"{k}={json.dumps(v)}"]
         return args
 
+    @property
+    def identity(self) -> tuple:
+        """What makes two cells the same run (their labels and grids aside): task, method,
+        overrides, seed, budget and task arguments."""
+        return (self.task, self.arm.method, self.arm.sets, self.seed, self.steps, self.task_args)
+
     def expected_config(self) -> dict[str, Any]:
         """What a finished run's ``config.json`` must say for it to count as this cell."""
         name, p = parse_method(self.arm.method)
@@ -255,14 +261,46 @@ def _git_commit(paths: Sequence[Path], message: str, log: Callable[[str], None])
     log("git commit failed: the repository stayed locked")
 
 
+def _shared_run(cell: Cell, shared: Sequence[tuple[Experiment, Path]]) -> Path | None:
+    """The artifacts of a finished run of another grid that is this very run, if any."""
+    for other, folder in shared:
+        for c in other.cells:
+            if c.identity != cell.identity:
+                continue
+            try:
+                if is_finished(c, folder):
+                    return c.result_dir(folder)
+            except ValueError:  # that folder holds some other run: not this one
+                continue
+    return None
+
+
 def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2, commit: bool = False,
-                   log: Callable[[str], None] = print, python: str = sys.executable) -> list[str]:
+                   log: Callable[[str], None] = print, python: str = sys.executable,
+                   shared: Sequence[tuple[Experiment, Path]] = ()) -> list[str]:
     """Train every unfinished cell (``jobs`` at a time), copy each finished run's artifacts into
-    ``results`` and (``commit``) commit them; returns the keys of the cells that failed."""
+    ``results`` and (``commit``) commit them; returns the keys of the cells that failed.
+
+    ``shared`` lists other grids with their results folders: a cell that is the same run as a
+    finished cell of one of them (same task, method, overrides, seed, budget and task arguments;
+    :attr:`Cell.identity`) takes a copy of its artifacts instead of training again."""
     results, scratch = Path(results), Path(scratch)
     check_int("jobs", jobs, 1)
+    todo = []
+    for c in exp.cells:
+        if is_finished(c, results):
+            continue
+        source = _shared_run(c, shared)
+        if source is None:
+            todo.append(c)
+            continue
+        dest = copy_artifacts(source, c.result_dir(results))
+        where = os.path.relpath(source, results.parent)
+        log(f"{c.key}: the same run as {where}, copied")
+        if commit:
+            _git_commit([dest], f"{exp.title}: {c.key} is the same run as {where} (copied, not retrained)", log)
     # Seed-major: every method's first seed before any second seed, so a grid cut short compares alike.
-    todo = sorted((c for c in exp.cells if not is_finished(c, results)), key=lambda c: c.seed)
+    todo.sort(key=lambda c: c.seed)
     done_steps = sum(c.steps for c in exp.cells if c not in todo)
     log(f"{exp.name}: {len(exp.cells)} runs, {len(exp.cells) - len(todo)} finished, {len(todo)} to go "
         f"({sum(c.steps for c in todo):,} env steps; {done_steps:,} done), {jobs} at a time")
