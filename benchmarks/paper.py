@@ -9,6 +9,9 @@
 Each writes ``report.md`` and plots into ``benchmarks/results/paper/<experiment>/`` (the exact
 command at its top) and resumes an interrupted grid: finished runs (their small artifacts in
 that folder) are not redone, interrupted ones resume from their checkpoints in ``--scratch``.
+A run that another experiment has already finished with the same settings (task, method,
+overrides, seed, budget) is copied from there, not trained again: the ablations' edison, p = 0.5,
+p = 1 (transform2act) and p = 0 (exploit) arms on the block tasks are the block grid's runs.
 ``--commit`` commits each finished run's artifacts as soon as it finishes. ``--dry-run`` lists
 the grid; ``--report-only`` rebuilds the report from what has finished.
 """
