@@ -156,7 +156,9 @@ def test_ctrl_c_with_workers_is_one_message_naming_the_folder(tmp_path):
             time.sleep(0.2)
         time.sleep(1.0)
         os.killpg(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
+        # generous: a worker still starting up holds stderr until it notices the driver is gone,
+        # which takes long on a loaded machine
+        _, err = proc.communicate(timeout=180)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
