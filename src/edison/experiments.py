@@ -447,6 +447,7 @@ def _p_time_figure(exp: Experiment, results: Path, path: Path, label: str = "edi
         return None
     fig = new_figure((4.2 * len(tasks), 3.6))
     drawn = 0
+    legend = False
     for j, task in enumerate(tasks):
         ax = fig.add_subplot(1, len(tasks), j + 1)
         runs = [read_run(c.result_dir(results)) for c in exp.cells if c.task == task and c.label == label]
@@ -471,7 +472,9 @@ def _p_time_figure(exp: Experiment, results: Path, path: Path, label: str = "edi
         ax.grid(True, alpha=0.3)
         if j == 0:
             ax.set_ylabel("p")
+        if ax.get_lines() and not legend:  # on the first panel with curves (a task may have none yet)
             ax.legend(loc="best", fontsize="small")
+            legend = True
     if not drawn:
         return None
     fig.tight_layout()
