@@ -147,8 +147,11 @@ def test_ctrl_c_with_workers_is_one_message_naming_the_folder(tmp_path):
     cmd = [sys.executable, "-m", "edison.cli", "train", "--task", "tetris", "--workers", "2", "--steps", "10000000",
            "--out", str(out), *TINY]
     # A terminal's Ctrl-C reaches the whole process group: the driver and its workers.
+    # ... with SIGINT's default disposition, as under a terminal: a shell starts background jobs
+    # with SIGINT ignored, which the run (rightly) keeps, and would then never see the Ctrl-C.
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONPATH=SRC), start_new_session=True)
+                            env=dict(os.environ, PYTHONPATH=SRC), start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.time() + 120
         while not list_checkpoints(out):  # the workers are collecting
@@ -156,9 +159,7 @@ def test_ctrl_c_with_workers_is_one_message_naming_the_folder(tmp_path):
             time.sleep(0.2)
         time.sleep(1.0)
         os.killpg(proc.pid, signal.SIGINT)
-        # generous: a worker still starting up holds stderr until it notices the driver is gone,
-        # which takes long on a loaded machine
-        _, err = proc.communicate(timeout=180)
+        _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
