@@ -484,8 +484,6 @@ def test_counted_only_evaluation_equals_the_full_forward(policy, partial_always)
     policy.zero_grad()
 
 
-
-
 def test_nodes_are_numbered_by_slot_and_cover_every_valid_body():
     """build_graph numbers nodes by slot (stable), which the joint-specialised layers rely on."""
     obs = random_obs(np.random.default_rng(5), "control", [3, 8, 1, 5, 8])
