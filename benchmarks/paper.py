@@ -93,6 +93,25 @@ def experiments(seeds: int | None = None, steps: int | None = None, tasks: list[
     return {e.name: e for e in (main, blocks, psweep, ablations, ptime)}
 
 
+def grid_command(args: argparse.Namespace, out: Path) -> str:
+    """The command that trains this grid, as a report quotes it: the options that choose the
+    grid (experiment, seeds, steps, tasks, methods) and a results folder other than the default
+    (relative to the repository where it lies inside it). Where checkpoints go, how many runs
+    go at a time and whether runs are committed change no result and no machine's paths belong
+    in a report, so they stay out."""
+    parts = ["python", "benchmarks/paper.py", args.experiment]
+    for flag in ("seeds", "steps", "tasks", "methods"):
+        if getattr(args, flag) is not None:
+            parts += [f"--{flag}", str(getattr(args, flag))]
+    if args.results is not None and out.resolve() != (RESULTS / args.experiment).resolve():
+        try:
+            shown = str(out.resolve().relative_to(ROOT.parent))
+        except ValueError:
+            shown = str(out)
+        parts += ["--results", shown]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("experiment", choices=["main", "blocks", "psweep", "ablations", "ptime"])
@@ -123,10 +142,8 @@ def main(argv: list[str] | None = None) -> int:
         if set(labels) - known:
             ap.error(f"--methods {args.methods}: {args.experiment} has {', '.join(sorted(known))}")
         exp = dataclasses.replace(exp, cells=tuple(c for c in exp.cells if c.label in labels))
-    given = argv if argv is not None else sys.argv[1:]
-    # The command that trains this grid (a report rebuilt with --report-only names it too).
-    command = "python benchmarks/paper.py " + " ".join(shlex.quote(a) for a in given if a != "--report-only")
     out = args.results or RESULTS / exp.name
+    command = grid_command(args, out)
     source = out
     if exp.name == "ptime":
         # A view of the main comparison: its runs are trained (and found) there.

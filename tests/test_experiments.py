@@ -61,6 +61,21 @@ def test_paper_experiments_cover_the_papers_grids():
     assert small.tasks == ["tetris"] and len(small.cells) == 4 and {c.steps for c in small.cells} == {1000}
 
 
+def test_report_command_names_the_grid_and_no_paths_of_this_machine(tmp_path):
+    import argparse
+
+    paper = _paper()
+    ns = argparse.Namespace(experiment="ablations", seeds=None, steps=None, tasks="tetris,pattern", methods=None,
+                            results=paper.RESULTS / "ablations")
+    # --scratch, --jobs and --commit change no result: never quoted
+    assert paper.grid_command(ns, ns.results) == "python benchmarks/paper.py ablations --tasks tetris,pattern"
+    ns.seeds, ns.results = 2, paper.RESULTS / "elsewhere"
+    assert paper.grid_command(ns, ns.results) == ("python benchmarks/paper.py ablations --seeds 2 --tasks "
+                                                  "tetris,pattern --results benchmarks/results/paper/elsewhere")
+    ns.results = tmp_path / "r"  # outside the repository: as given
+    assert paper.grid_command(ns, ns.results).endswith(f"--results {tmp_path / 'r'}")
+
+
 def test_runner_skips_finished_runs_and_reports_partial_grids(tmp_path):
     results, scratch = tmp_path / "results", tmp_path / "scratch"
     arm, other = Arm("transform2act", "transform2act"), Arm("edison", "edison")
