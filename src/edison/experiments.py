@@ -405,7 +405,7 @@ def _p_sweep_figure(exp: Experiment, task: str, results: Path, column: str, path
     """Final ``column`` against p for the ``fixed:p`` arms, the bandit (``edison``) as a band."""
     from edison.report.plots import new_figure, save_figure
 
-    ps, means, stds = [], [], []
+    ps, means, stds, seeds = [], [], [], []
     bandit: list[float] = []
     for label in exp.labels(task):
         cells = [c for c in exp.cells if c.task == task and c.label == label
@@ -414,16 +414,22 @@ def _p_sweep_figure(exp: Experiment, task: str, results: Path, column: str, path
         name, p = parse_method(cells[0].arm.method) if cells else (None, None)
         if name == "fixed" and not cells[0].arm.sets and vals:
             m, s, _ = _mean_std(vals)
-            ps.append(p), means.append(m), stds.append(s)
+            ps.append(p), means.append(m), stds.append(s), seeds.append(vals)
         elif name == "edison" and not cells[0].arm.sets:
             bandit = vals
     if not ps:
         return None
-    order = np.argsort(ps)
-    ps, means, stds = (np.asarray(v, dtype=float)[order] for v in (ps, means, stds))
+    counts = sorted({len(v) for v in seeds})
+    n_seeds = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
     fig = new_figure((6.0, 4.0))
     ax = fig.add_subplot(1, 1, 1)
-    ax.errorbar(ps, means, yerr=stds, marker="o", capsize=3, label="fixed p (mean ± std over seeds)")
+    # every seed's value too: with few seeds a mean hides runs that top out and runs that do not
+    px = [p for p, v in zip(ps, seeds) for _ in v]
+    ax.scatter(px, [x for v in seeds for x in v], s=14, color="0.45", alpha=0.7, zorder=3, label="each seed")
+    order = np.argsort(ps)
+    ps, means, stds = (np.asarray(v, dtype=float)[order] for v in (ps, means, stds))
+    ax.errorbar(ps, means, yerr=stds, marker="o", capsize=3,
+                label=f"fixed p (mean ± std over {n_seeds} seeds per p)")
     m, s, n = _mean_std(bandit)
     if n:
         ax.axhline(m, color="C3", label=f"edison bandit ({n} seeds)")
