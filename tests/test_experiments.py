@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -161,3 +162,21 @@ def test_a_run_another_grid_has_finished_is_copied_not_retrained(tmp_path):
     assert json.loads((longer.result_dir(results) / "config.json").read_text())["steps"] == 1600
     reeval = json.loads((other_sets.result_dir(results) / "config.json").read_text())["reeval_every"]
     assert reeval == 0
+
+
+def test_p_sweep_report_draws_the_fixed_p_runs_against_p_beside_the_bandit(tmp_path):
+    cells = tuple(Cell("tetris", Arm(m, m), 0, 1000) for m in ("fixed:0.2", "fixed:0.8", "edison"))
+    exp = Experiment("sweep", "Sweep", "", cells, reference="edison", p_sweep=True)
+    results = tmp_path / "results"
+    assert run_experiment(exp, results, tmp_path / "scratch", jobs=2, log=lambda m: None) == []
+    report = write_experiment_report(exp, results, "python benchmarks/paper.py sweep").read_text()
+    for col in ("eval_return", "top1_return"):
+        assert f"![tetris {col} against p](tetris_{col}_vs_p.png)" in report
+        assert (results / f"tetris_{col}_vs_p.png").stat().st_size > 10_000
+    # without fixed-p runs finished there is nothing to draw against p
+    only_bandit = Experiment("sweep", "Sweep", "", cells[2:], reference="edison", p_sweep=True)
+    other = tmp_path / "other"
+    (other / "tetris" / "runs" / "edison").mkdir(parents=True)
+    shutil.copytree(cells[2].result_dir(results), cells[2].result_dir(other))
+    report = write_experiment_report(only_bandit, other, "python benchmarks/paper.py sweep").read_text()
+    assert "against p](" not in report and not list(other.glob("*_vs_p.png"))
