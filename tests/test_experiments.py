@@ -112,6 +112,10 @@ def test_runner_skips_finished_runs_and_reports_partial_grids(tmp_path):
     report = write_experiment_report(exp3, results, "python benchmarks/paper.py tiny").read_text()
     assert report.splitlines()[2:3] == ["```"] and "python benchmarks/paper.py tiny" in report
     assert "3 runs, 2 finished" in report
+    both = [json.loads((c.result_dir(results) / "summary.json").read_text()) for c in (first, second)]
+    hours = sum(r["wall_s"] for r in both) / 3600
+    assert (f"Finished so far: {sum(r['env_steps'] for r in both):,} env steps and "
+            f"{sum(r['reeval_steps'] for r in both):,} control steps of buffer re-evaluation, {hours:.1f} hours") in report
     row = {line.split("|")[1].strip(): line for line in report.splitlines() if line.startswith("| ")}
     assert "| 0/1 |" in row["exploit"] and "| 1/1 |" in row["edison"]
     assert "too few seeds" in row["edison"] and "reference" in row["transform2act"]

@@ -508,6 +508,14 @@ def write_experiment_report(exp: Experiment, results: Path, command: str,
     lines.append(f"Grid: {len(exp.cells)} runs, {n_fin} finished. Budget per run: "
                  + ", ".join(f"{s:,} env steps ({100 * s / PAPER_STEPS:.2g} % of the paper's 50M)" for s in steps)
                  + f"; {exp.total_steps():,} env steps in all.")
+    spent = [json.loads((c.result_dir(results) / "summary.json").read_text()) for c in exp.cells
+             if (c.result_dir(results) / "summary.json").is_file()]
+    if spent:
+        lines.append("")
+        lines.append(f"Finished so far: {sum(int(r.get('env_steps', 0)) for r in spent):,} env steps and "
+                     f"{sum(int(r.get('reeval_steps', 0)) for r in spent):,} control steps of buffer re-evaluation, "
+                     f"{sum(float(r.get('wall_s', 0.0)) for r in spent) / 3600:.1f} hours of training (the runs' own "
+                     "wall times summed; a run copied from another grid counts here too).")
     lines.append("")
     lines.append("Values: mean ± std over the finished seeds (std with ddof 0) of the final from-scratch "
                  "evaluation (`eval_return`: the design policy's greedy design, then greedy control) and of the "
