@@ -362,7 +362,7 @@ def plot_curves(
     ax.set_xlabel("env steps")
     ax.set_ylabel(ylabel)
     if title is None:
-        title = f"{ylabel} (mean ± std over seeds" + (f", smoothed over {smooth})" if smooth > 1 else ")")
+        title = f"{ylabel}\n(mean ± std over seeds" + (f", smoothed over {smooth})" if smooth > 1 else ")")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     if drawn:
