@@ -180,7 +180,6 @@ def test_p_sweep_report_draws_the_fixed_p_runs_against_p_beside_the_bandit(tmp_p
     # without fixed-p runs finished there is nothing to draw against p
     only_bandit = Experiment("sweep", "Sweep", "", cells[2:], reference="edison", p_sweep=True)
     other = tmp_path / "other"
-    (other / "tetris" / "runs" / "edison").mkdir(parents=True)
     shutil.copytree(cells[2].result_dir(results), cells[2].result_dir(other))
     report = write_experiment_report(only_bandit, other, "python benchmarks/paper.py sweep").read_text()
     assert "against p](" not in report and not list(other.glob("*_vs_p.png"))

@@ -502,14 +502,14 @@ def write_experiment_report(exp: Experiment, results: Path, command: str,
     def link(p: str) -> str:
         return p if rel == "." else f"{rel}/{p}"
 
-    n_fin = sum((c.result_dir(results) / "summary.json").is_file() for c in exp.cells)
+    spent = [json.loads((c.result_dir(results) / "summary.json").read_text()) for c in exp.cells
+             if (c.result_dir(results) / "summary.json").is_file()]  # the finished runs' summaries
+    n_fin = len(spent)
     steps = sorted({c.steps for c in exp.cells})
     lines = [f"# {exp.title}", "", "```", command, "```", "", exp.description, ""]
     lines.append(f"Grid: {len(exp.cells)} runs, {n_fin} finished. Budget per run: "
                  + ", ".join(f"{s:,} env steps ({100 * s / PAPER_STEPS:.2g} % of the paper's 50M)" for s in steps)
                  + f"; {exp.total_steps():,} env steps in all.")
-    spent = [json.loads((c.result_dir(results) / "summary.json").read_text()) for c in exp.cells
-             if (c.result_dir(results) / "summary.json").is_file()]
     if spent:
         lines.append("")
         lines.append(f"Finished so far: {sum(int(r.get('env_steps', 0)) for r in spent):,} env steps and "
