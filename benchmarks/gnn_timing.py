@@ -1,7 +1,9 @@
 """Costs of the graph policy on one thread: a PPO minibatch step, a rollout ``act()``, and tanh.
 
 - the PPO step: ``evaluate`` + backward + Adam on the control stage, 2048 random robots of 2 to
-  13 bodies (about 7 on average);
+  13 bodies (about 7 on average); also timed with the neighbours summed over the edge list
+  (``index_select`` + ``index_add_``, what batches below ``ADJACENCY_MIN_NODES`` use) instead of
+  the sparse adjacency, alternating step by step in this process (medians of 20 pairs);
 - ``act()`` on 32 such robots (a rollout's batched policy call);
 - ``torch.tanh`` (what the policy uses) against tanh computed as ``2·sigmoid(2x) − 1`` (what it
   used before torch 2.13, when that was faster) on tensors of several sizes, forward and
@@ -19,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from edison.models import gnn
 from edison.models.gnn import GraphPolicy
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -60,6 +63,24 @@ def policy_costs() -> None:
     print(f"PPO step (evaluate + backward + Adam, control stage), 2048 robots / {int(sizes.sum())} bodies: "
           f"{best_ms(step, 3):.1f} ms")
     print(f"act() on 32 robots: {best_ms(lambda: pol.act('control', small, False, gen), 30):.2f} ms")
+
+    def timed(min_nodes: int) -> float:
+        gnn.ADJACENCY_MIN_NODES = min_nodes
+        t = time.perf_counter()
+        step()
+        return time.perf_counter() - t
+
+    default = gnn.ADJACENCY_MIN_NODES
+    pairs = []
+    for i in range(22):
+        order = (default, 10**9) if i % 2 else (10**9, default)
+        times = dict(zip(order, (timed(order[0]), timed(order[1]))))
+        if i >= 2:  # warm-up
+            pairs.append((times[default], times[10**9]))
+    gnn.ADJACENCY_MIN_NODES = default
+    sparse, edges = np.array(pairs).T
+    print(f"PPO step, neighbours summed by sparse adjacency {np.median(sparse) * 1e3:.1f} ms, over the edge list "
+          f"{np.median(edges) * 1e3:.1f} ms: {np.median(edges / sparse):.2f}x (median of {len(pairs)} pairs)")
 
 
 def tanh_by_sigmoid(x: torch.Tensor) -> torch.Tensor:

@@ -42,6 +42,18 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from matmul_peak import update_peak  # noqa: E402
 
 
+def _matmul_flops(*args, out_val=None, **kwargs) -> int:
+    """FLOPs of ``mm(a, b)`` or ``addmm(x, a, b)``, a sparse ``a`` (the graph layers' adjacency)
+    counted by its stored entries, ``2·nnz·n``; torch's own formula would count it as dense."""
+    a, b = args[-2:]
+    if a.layout != torch.strided:
+        return 2 * a._nnz() * b.shape[1]
+    return 2 * a.shape[0] * a.shape[1] * b.shape[1]
+
+
+_matmul_flops._get_raw = True  # FlopCounterMode passes the tensors, not their shapes
+
+
 def random_actions(obs: dict, rng: np.random.Generator) -> np.ndarray:
     """Uniform random valid actions: masked categorical (block tasks) or torques in [-1, 1]."""
     if "mask" in obs:
@@ -171,10 +183,11 @@ def main() -> None:
     out["sampling_over_raw"] = out["sampling_env_steps_per_s"] / raw_w
     out["train_over_raw"] = out["train_env_steps_per_s"] / raw_w
     # How much arithmetic the PPO update is: floating-point operations (matmuls, as counted by
-    # torch's FlopCounterMode) per env step of the batch, and the rate the update achieved.
+    # torch's FlopCounterMode, sparse ones by their entries) per env step of the batch, and the rate the update achieved.
     from torch.utils.flop_counter import FlopCounterMode
 
-    with FlopCounterMode(display=False) as counter:
+    aten = torch.ops.aten
+    with FlopCounterMode(display=False, custom_mapping={aten.mm: _matmul_flops, aten.addmm: _matmul_flops}) as counter:
         tr.update(b)
     times = []
     for _ in range(args.update_repeats):  # the update alone, on the learner device

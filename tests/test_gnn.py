@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from edison.core.ppo import PPOBatch, PPOSettings, StageBatch, ppo_update
-from edison.models.gnn import GraphPolicy, GraphStack, RunningNorm, _gather_nodes, build_graph
+from edison.models import gnn
+from edison.models.gnn import GraphPolicy, GraphStack, RunningNorm, _gather_nodes, adjacency, build_graph
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors: one thread is fastest and steadiest
 
@@ -418,6 +419,57 @@ def test_graph_stack_equals_torch_geometric_graphconv(policy):
     for stack in (policy.critic.gnn, policy.actors["control"].gnn, policy.actors["skeleton"].gnn):
         x = torch.randn(g.valid.numel(), stack.pre.in_features, generator=torch.Generator().manual_seed(0))
         assert_same_values_and_grads(stack, stack(x, g.edge_index), stack.forward_pyg(x, g.edge_index))
+
+
+def test_sparse_neighbour_sum_equals_the_edge_list_and_torch_geometric(policy, monkeypatch):
+    """Large batches sum neighbours with one sparse matmul over the batch's adjacency, with the
+    two linear maps as two matmuls: the same values and gradients as torch_geometric's
+    GraphConv, every node or some, and the same adjacency as the edge list."""
+    obs = random_obs(np.random.default_rng(8), "control", [1, 3, 8, 5, 2, 7])
+    g = build_graph(obs)
+    assert g.adj is None  # 26 nodes: below ADJACENCY_MIN_NODES
+    m = g.valid.numel()
+    adj = adjacency(g.edge_index, m)
+    dense = torch.zeros(m, m)
+    dense[g.edge_index[1], g.edge_index[0]] = 1.0
+    assert torch.equal(adj.to_dense(), dense) and torch.equal(dense, dense.t())
+    gen = torch.Generator().manual_seed(3)
+    for stack in (policy.critic.gnn, policy.actors["control"].gnn, GraphStack(7, 16, 1)):
+        for conv in stack.convs:  # non-zero biases, so that each one's place is checked
+            torch.nn.init.normal_(conv.lin_rel.bias, generator=gen)
+        x = torch.randn(m, stack.pre.in_features, generator=gen)
+        assert_same_values_and_grads(stack, stack(x, g.edge_index, adj=adj), stack.forward_pyg(x, g.edge_index))
+        monkeypatch.setattr(GraphStack, "partial_min_nodes", 0)  # the last layer at some nodes only
+        at = torch.tensor([4, 0, 17, 9, 10])
+        assert_same_values_and_grads(stack, stack(x, g.edge_index, at=at, adj=adj),
+                                     stack.forward_pyg(x, g.edge_index)[at])
+        monkeypatch.undo()
+
+
+def test_a_large_batch_evaluates_as_a_small_one_would(policy, monkeypatch):
+    """evaluate() on a batch above ADJACENCY_MIN_NODES (the sparse path) gives the
+    log-probabilities, entropies, values and gradients of the edge-list path."""
+    rng = np.random.default_rng(9)
+    obs = random_obs(rng, "control", np.clip(rng.poisson(7, size=200), 2, MAX_NODES))
+    actions = torch.as_tensor(random_actions(rng, "control", obs))
+    t = tensors(obs)
+    assert build_graph(t).adj is not None
+    results = []
+    for min_nodes in (gnn.ADJACENCY_MIN_NODES, 10**9):
+        monkeypatch.setattr(gnn, "ADJACENCY_MIN_NODES", min_nodes)
+        policy.zero_grad()
+        lp, ent, v = policy.evaluate("control", t, actions)
+        (lp.sum() + v.square().sum() + ent.sum()).backward()
+        results.append((lp.detach(), ent.detach(), v.detach(),
+                        [p.grad.clone() for p in policy.parameters() if p.grad is not None]))
+    (lp1, e1, v1, g1), (lp2, e2, v2, g2) = results
+    torch.testing.assert_close(lp1, lp2, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(e1, e2, rtol=0, atol=0)
+    torch.testing.assert_close(v1, v2, rtol=1e-5, atol=1e-6)
+    assert len(g1) == len(g2) > 0
+    for a, b in zip(g1, g2):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    policy.zero_grad()
 
 
 def assert_same_values_and_grads(module, out, ref):

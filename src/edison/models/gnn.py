@@ -42,6 +42,7 @@ The statistics are buffers of the module, so ``state_dict`` carries them.
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
@@ -169,6 +170,34 @@ class SlotRuns(NamedTuple):
         return SlotRuns(tuple(slots.tolist()), tuple(counts.tolist()))
 
 
+class NeighbourSum(torch.autograd.Function):
+    """``x + adj @ y`` for a symmetric sparse CSR ``adj`` (a batch's parent↔child adjacency):
+    each node's own row plus the sum of its neighbours' rows, one sparse ``addmm``. ``adj`` is
+    its own transpose, so ``y``'s gradient is ``adj @ grad``, the same sparse matmul again."""
+
+    @staticmethod
+    def forward(ctx, adj: torch.Tensor, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        ctx.adj = adj
+        return torch.addmm(x, adj, y)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        return None, grad, ctx.adj @ grad
+
+
+def adjacency(edge_index: torch.Tensor, num_nodes: int) -> torch.Tensor:
+    """The float32 CSR matrix ``A[dst, src] = 1`` of an edge list holding every edge in both
+    directions and none twice (so ``A`` is symmetric)."""
+    src, dst = edge_index[0], edge_index[1]
+    order = torch.argsort(dst, stable=True)
+    crow = torch.zeros(num_nodes + 1, dtype=torch.long, device=edge_index.device)
+    crow[1:] = torch.cumsum(torch.bincount(dst, minlength=num_nodes), 0)
+    with warnings.catch_warnings():  # torch marks CSR tensors "beta" once per process
+        warnings.simplefilter("ignore")
+        return torch.sparse_csr_tensor(crow, src[order], torch.ones(src.numel(), device=edge_index.device),
+                                       (num_nodes, num_nodes), check_invariants=False)
+
+
 class GraphStack(nn.Module):
     """``Linear(in_dim, dim)`` without activation, then ``layers`` × (GraphConv(aggr="add") → ReLU):
     Transform2Act's ``GNNSimple`` (its ``in_fc``, then the convolutions).
@@ -179,7 +208,8 @@ class GraphStack(nn.Module):
     message-passing machinery, which costs more than the arithmetic on graphs this small
     (``tests/test_gnn.py`` checks both agree): both linear maps run as one matmul, and the
     neighbour sum is then one ``index_add_`` of the transformed features over the edges (the sum
-    and the linear map commute). As ``pre`` has no activation, it is folded into the first layer's
+    and the linear map commute), or, given the batch's sparse adjacency ``adj`` (large batches),
+    one sparse matmul. As ``pre`` has no activation, it is folded into the first layer's
     matmul (``[W_rel; W_root] · W_pre`` is ``[2 dim, in_dim]``, and ``in_dim`` is smaller than
     ``dim``). Where only some nodes' outputs are read (``at``, e.g. the roots), the last layer is
     computed for those alone. :meth:`forward_pyg` runs the modules themselves.
@@ -197,8 +227,10 @@ class GraphStack(nn.Module):
         self.pre = nn.Linear(in_dim, dim)
         self.convs = nn.ModuleList([GraphConv(dim, dim, aggr="add") for _ in range(layers)])
 
-    def forward(self, x: torch.Tensor, edge_index: torch.Tensor, at: torch.Tensor | None = None) -> torch.Tensor:
-        """Node features ``[M, dim]``, or only the rows of nodes ``at`` (``[len(at), dim]``)."""
+    def forward(self, x: torch.Tensor, edge_index: torch.Tensor, at: torch.Tensor | None = None,
+                adj: torch.Tensor | None = None) -> torch.Tensor:
+        """Node features ``[M, dim]``, or only the rows of nodes ``at`` (``[len(at), dim]``);
+        ``adj``, if given, is :func:`adjacency` of ``edge_index``."""
         src, dst = edge_index[0], edge_index[1]
         d = self.dim
         partial = len(self.convs) - 1 if at is not None and x.shape[0] >= self.partial_min_nodes else -1
@@ -214,6 +246,16 @@ class GraphStack(nn.Module):
                 agg = x.new_zeros(at.numel(), x.shape[1]).index_add_(0, pos[dst[e]], x.index_select(0, src[e]))
                 w = torch.cat([rel.weight, root.weight], 1)  # [d, 2 in]
                 return torch.relu(torch.addmm(rel.bias, torch.cat([agg, x[at]], 1), w.t()))
+            if adj is not None:  # two matmuls (each output contiguous for the sparse matmul)
+                if i == 0:
+                    pw, pb = self.pre.weight, self.pre.bias
+                    y_rel = torch.addmm(rel.weight @ pb, x, (rel.weight @ pw).t())
+                    y_root = torch.addmm(torch.addmv(rel.bias, root.weight, pb), x, (root.weight @ pw).t())
+                else:
+                    y_rel = x @ rel.weight.t()
+                    y_root = torch.addmm(rel.bias, x, root.weight.t())
+                x = torch.relu(NeighbourSum.apply(adj, y_root, y_rel))
+                continue
             w = torch.cat([rel.weight, root.weight])  # [2d, in]
             if i == 0:  # pre folded in: [W_rel; W_root] (W_pre x + b_pre)
                 y = torch.addmm(w @ self.pre.bias, x, (w @ self.pre.weight).t())
@@ -241,13 +283,14 @@ class StageActor(nn.Module):
         self.head = SlotMLP(gnn_dim, hidden, out_dim, num_slots, out_scale=0.1)
 
     def forward(self, x: torch.Tensor, edge_index: torch.Tensor, slot: torch.Tensor,
-                rows: torch.Tensor | None = None) -> torch.Tensor:
+                rows: torch.Tensor | None = None, adj: torch.Tensor | None = None) -> torch.Tensor:
         """Per-node outputs ``[M, out]``; given ``rows``, computed for those nodes only (the last
-        GraphConv layer and the head), the other rows being zeros."""
+        GraphConv layer and the head), the other rows being zeros. ``adj``: see
+        :meth:`GraphStack.forward`."""
         h = self.norm(x)
         if rows is None:
-            return self.head(self.gnn(h, edge_index), SlotRuns.of(slot))
-        out = self.head(self.gnn(h, edge_index, at=rows), SlotRuns.of(slot[rows]))
+            return self.head(self.gnn(h, edge_index, adj=adj), SlotRuns.of(slot))
+        out = self.head(self.gnn(h, edge_index, at=rows, adj=adj), SlotRuns.of(slot[rows]))
         return out.new_zeros(x.shape[0], out.shape[1]).index_copy(0, rows, out)
 
 
@@ -270,8 +313,9 @@ class GraphCritic(nn.Module):
         layers.append(out)
         self.mlp = nn.Sequential(*layers)
 
-    def forward(self, x: torch.Tensor, edge_index: torch.Tensor, root: torch.Tensor) -> torch.Tensor:
-        return self.mlp(self.gnn(self.norm(x), edge_index, at=root)).squeeze(-1)
+    def forward(self, x: torch.Tensor, edge_index: torch.Tensor, root: torch.Tensor,
+                adj: torch.Tensor | None = None) -> torch.Tensor:
+        return self.mlp(self.gnn(self.norm(x), edge_index, at=root, adj=adj)).squeeze(-1)
 
 
 class Graph(NamedTuple):
@@ -286,6 +330,13 @@ class Graph(NamedTuple):
     edge_index: torch.Tensor  # int64 [2, E]: parent<->child, both directions
     root: torch.Tensor  # int64 [B]: node index of each graph's root
     slot: torch.Tensor  # int64 [M], ascending
+    adj: torch.Tensor | None  # float32 sparse CSR [M, M] of edge_index; large batches only
+
+
+#: From this many nodes on, :func:`build_graph` adds the sparse adjacency and the graph layers sum
+#: neighbours with it (one sparse matmul) instead of ``index_select`` + ``index_add_``; on small
+#: batches building it costs more than it saves.
+ADJACENCY_MIN_NODES = 1024
 
 
 def build_graph(obs: Mapping[str, Any]) -> Graph:
@@ -313,7 +364,9 @@ def build_graph(obs: Mapping[str, Any]) -> Graph:
     par = node_id[parent_pos]
     edge_index = torch.stack([torch.cat([child, par]), torch.cat([par, child])])
     root = node_id[torch.arange(b, device=mask.device) * n]
-    return Graph(b, n, valid, batch, edge_index, root, slot_flat[valid])
+    m = valid.numel()
+    adj = adjacency(edge_index, m) if m >= ADJACENCY_MIN_NODES else None
+    return Graph(b, n, valid, batch, edge_index, root, slot_flat[valid], adj)
 
 
 def _segment_sum(values: torch.Tensor, batch: torch.Tensor, num_graphs: int) -> torch.Tensor:
@@ -426,8 +479,8 @@ class GraphPolicy(nn.Module):
                 counted = mask if mask.dim() == 1 else mask.any(-1)
                 if not bool(counted.all()):
                     rows = counted.nonzero().squeeze(1)
-            out = self.actors[stage](x, g.edge_index, g.slot, rows)
-        value = self.critic(self._critic_input(obs, g, x), g.edge_index, g.root) if critic else None
+            out = self.actors[stage](x, g.edge_index, g.slot, rows, g.adj)
+        value = self.critic(self._critic_input(obs, g, x), g.edge_index, g.root, g.adj) if critic else None
         return g, out, mask, value
 
     # -- distributions -------------------------------------------------------------------------
