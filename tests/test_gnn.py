@@ -399,6 +399,50 @@ def test_ppo_update_over_all_three_stages():
     assert all(not torch.equal(a, p) for a, p in zip(before, pol.parameters()) if p.grad is not None)
 
 
+def test_ppo_update_in_threads_equals_the_whole_minibatch_and_is_the_same_every_time():
+    """With ``shards`` > 1 each minibatch's gradient is computed in threads over parts of it and
+    summed: the update equals the unsharded one up to float rounding, is identical from run to
+    run (the parts are summed in order, whichever thread finishes first), and a policy that does
+    not declare a thread-safe ``evaluate`` is updated whole."""
+    rng = np.random.default_rng(21)
+    gen = torch.Generator().manual_seed(1)
+    pol0 = GraphPolicy(NODE_DIMS, MAX_NODES, seed=6)
+    stages, logps, values, stage_of, index = {}, [], [], [], []
+    for s, stage in enumerate(NODE_DIMS):
+        obs = random_obs(rng, stage, rng.integers(1, MAX_NODES + 1, size=40))
+        a, lp = pol0.act(stage, obs, False, gen)
+        stages[stage] = StageBatch(tensors(obs), torch.as_tensor(a))
+        logps.append(lp), values.append(pol0.value(stage, obs))
+        stage_of += [s] * 40
+        index += list(range(40))
+    values = np.concatenate(values)
+    returns = values + rng.normal(size=values.shape)
+    batch = PPOBatch(stages, np.array(stage_of), np.array(index), np.concatenate(logps), returns - values, returns,
+                     values)
+
+    def update(shards: int, parallel: bool = True):
+        pol = GraphPolicy(NODE_DIMS, MAX_NODES, seed=6)
+        pol.parallel_evaluate = parallel
+        opt = torch.optim.Adam([{"params": pol.actor_parameters(), "lr": 1e-3},
+                                {"params": pol.critic_parameters(), "lr": 1e-3}], eps=1e-5)
+        settings = PPOSettings(2, 64, 0.2, 0.5, 0.01, 0.5, shards=shards, shard_min=8)
+        out = ppo_update(pol, opt, batch, settings, np.random.default_rng(3))
+        return out, [p.detach().clone() for p in pol.parameters()]
+
+    whole, p_whole = update(1)
+    three, p_three = update(3)
+    again, p_again = update(3)
+    assert whole["minibatches"] == three["minibatches"] == 4.0
+    assert all(torch.equal(a, b) for a, b in zip(p_three, p_again)) and three == again
+    assert not all(torch.equal(a, b) for a, b in zip(p_whole, p_three))  # the threads did run
+    for a, b in zip(p_whole, p_three):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+    for k in whole:
+        assert three[k] == pytest.approx(whole[k], rel=1e-4, abs=1e-6), k
+    serial, p_serial = update(3, parallel=False)
+    assert serial == whole and all(torch.equal(a, b) for a, b in zip(p_whole, p_serial))
+
+
 def test_malformed_graphs_are_rejected(policy):
     obs = random_obs(np.random.default_rng(14), "control", [3, 2])
     for key, where, value in [("node_mask", (1, 0), False), ("parent", (0, 2), 5), ("parent", (1, 1), 4),

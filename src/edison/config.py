@@ -98,7 +98,7 @@ class Config(BaseModel):
     top_k: _int(1, 10**4) = 5  #: buffered designs re-evaluated for the top-k scores
     checkpoint_every: _int(1, BIG) = 5  #: iterations between checkpoints (and at the end)
     keep_checkpoints: _int(1, 10**4) = 3  #: newest checkpoints kept on disk
-    torch_threads: _int(1, 1024) | Literal["auto"] = 1  #: torch intra-op threads of this run ("auto": see resolve_auto)
+    torch_threads: _int(1, 1024) | Literal["auto"] = 1  #: torch threads of this run, and threads of a CPU update's minibatch ("auto": see resolve_auto)
     learner_device: Literal["cpu", "cuda"] = "cpu"  #: where the PPO update runs (rollouts always sample on the CPU)
 
     @model_validator(mode="before")

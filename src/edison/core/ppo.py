@@ -8,6 +8,7 @@ return is the design policy's learning signal.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Mapping, NamedTuple
 
@@ -95,6 +96,12 @@ class PPOSettings:
     clip_critic_grad: bool = True  # clip the critics' gradient norm too (else only the actors')
     by_stage: bool = False  # each epoch's shuffled samples re-sorted by stage
     drop_partial: bool = False  # an epoch's short last minibatch skipped (unless it is the only one)
+    #: Threads that compute a minibatch's gradient at once, each on an equal part of it with one
+    #: torch thread (the parts' gradients are then summed in part order): a policy whose
+    #: ``evaluate`` is thread-safe (``parallel_evaluate``) and a CPU learner only. Minibatches
+    #: whose parts would hold fewer than ``shard_min`` samples run whole.
+    shards: int = 1
+    shard_min: int = 256
 
 
 def minibatch_indices(n: int, stage_of: np.ndarray, size: int, rng: np.random.Generator, by_stage: bool = False,
@@ -144,6 +151,38 @@ def _take(obs: Mapping[str, torch.Tensor], idx: torch.Tensor) -> dict[str, torch
     return {k: v[idx] for k, v in obs.items()}
 
 
+def _sharded_gradient(loss_of, parts: list[np.ndarray], params: list[torch.Tensor],
+                      pool: ThreadPoolExecutor) -> LossStats:
+    """Set ``params``' gradients to the minibatch's (the union of ``parts``), its parts computed
+    at once in ``pool``'s threads, one torch thread each, and return the minibatch's statistics.
+
+    Every term of the PPO loss is a mean over the minibatch, so the whole loss is the sum of the
+    parts' losses weighted by their shares of the samples. Each part's gradient comes from its
+    own backward pass (``autograd.grad``, which accumulates nothing), and they are summed in part
+    order: the result does not depend on which thread finishes first."""
+    n = sum(len(p) for p in parts)
+
+    def part(mb: np.ndarray):
+        loss, stats = loss_of(mb)
+        w = len(mb) / n
+        grads = torch.autograd.grad(loss * w, params, allow_unused=True)
+        return grads, [v * w for v in stats]
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        results = list(pool.map(part, parts))
+    finally:
+        torch.set_num_threads(threads)
+    for i, p in enumerate(params):
+        grad = None
+        for g, _ in results:
+            if g[i] is not None:
+                grad = g[i] if grad is None else grad + g[i]
+        p.grad = grad
+    return LossStats(*(sum(v) for v in zip(*(st for _, st in results))))
+
+
 def ppo_update(policy: Any, optimizer: torch.optim.Optimizer, batch: PPOBatch, settings: PPOSettings,
                rng: np.random.Generator) -> dict[str, float]:
     """Epochs of minibatch PPO over a flat batch whose transitions come from several stages.
@@ -164,46 +203,61 @@ def ppo_update(policy: Any, optimizer: torch.optim.Optimizer, batch: PPOBatch, s
     t_adv = torch.as_tensor(adv_n, dtype=torch.float32).to(dev)
     t_ret = torch.as_tensor(returns, dtype=torch.float32).to(dev)
     groups = [list(g["params"]) for g in optimizer.param_groups]
+    params = [p for g in groups for p in g if p.requires_grad]
+
+    def loss_of(mb: np.ndarray) -> tuple[torch.Tensor, LossStats]:
+        """The PPO loss of the samples ``mb`` (every stage they hold, evaluated stage by stage)."""
+        parts_logp, parts_ent, parts_v, parts_ids = [], [], [], []
+        for s, name in enumerate(names):
+            sel = mb[stage_of[mb] == s]
+            if sel.size == 0:
+                continue
+            rows = torch.as_tensor(index_in_stage[sel]).to(dev)
+            st = stages[name]
+            lp, ent, v = policy.evaluate(name, _take(st.obs, rows), st.actions[rows])
+            parts_logp.append(lp)
+            parts_ent.append(ent)
+            parts_v.append(v)
+            parts_ids.append(sel)
+        ids = torch.as_tensor(np.concatenate(parts_ids)).to(dev)
+        return ppo_loss(
+            torch.cat(parts_logp), t_old_logp[ids], t_adv[ids], torch.cat(parts_v), t_ret[ids],
+            torch.cat(parts_ent), settings.clip, settings.vf_coef, settings.ent_coef,
+        )
+
+    shards = settings.shards if dev.type == "cpu" and getattr(policy, "parallel_evaluate", False) else 1
+    pool = ThreadPoolExecutor(shards) if shards > 1 else None
     sums: dict[str, float] = {}
     count = 0
     stop = False
-    for _ in range(settings.epochs):
-        for mb in minibatch_indices(n, stage_of, settings.minibatch, rng, settings.by_stage, settings.drop_partial):
-            parts_logp, parts_ent, parts_v, parts_ids = [], [], [], []
-            for s, name in enumerate(names):
-                sel = mb[stage_of[mb] == s]
-                if sel.size == 0:
-                    continue
-                rows = torch.as_tensor(index_in_stage[sel]).to(dev)
-                st = stages[name]
-                lp, ent, v = policy.evaluate(name, _take(st.obs, rows), st.actions[rows])
-                parts_logp.append(lp)
-                parts_ent.append(ent)
-                parts_v.append(v)
-                parts_ids.append(sel)
-            ids = torch.as_tensor(np.concatenate(parts_ids)).to(dev)
-            loss, stats = ppo_loss(
-                torch.cat(parts_logp), t_old_logp[ids], t_adv[ids], torch.cat(parts_v), t_ret[ids],
-                torch.cat(parts_ent), settings.clip, settings.vf_coef, settings.ent_coef,
-            )
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            # Actors and critics share no weights; each parameter group (actors, critics) is
-            # clipped on its own so large value gradients never shrink the policy's step.
-            grad_norm = torch.nn.utils.clip_grad_norm_(groups[0], settings.max_grad_norm)
-            if settings.clip_critic_grad:
-                for g in groups[1:]:
-                    torch.nn.utils.clip_grad_norm_(g, settings.max_grad_norm)
-            optimizer.step()
-            for k, v in stats._asdict().items():
-                sums[k] = sums.get(k, 0.0) + float(v)
-            sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(grad_norm)
-            count += 1
-            if settings.target_kl is not None and float(stats.approx_kl) > settings.target_kl:
-                stop = True
+    try:
+        for _ in range(settings.epochs):
+            for mb in minibatch_indices(n, stage_of, settings.minibatch, rng, settings.by_stage, settings.drop_partial):
+                optimizer.zero_grad(set_to_none=True)
+                if pool is not None and len(mb) >= shards * settings.shard_min:
+                    stats = _sharded_gradient(loss_of, np.array_split(mb, shards), params, pool)
+                else:
+                    loss, stats = loss_of(mb)
+                    loss.backward()
+                # Actors and critics share no weights; each parameter group (actors, critics) is
+                # clipped on its own so large value gradients never shrink the policy's step.
+                grad_norm = torch.nn.utils.clip_grad_norm_(groups[0], settings.max_grad_norm)
+                if settings.clip_critic_grad:
+                    for g in groups[1:]:
+                        torch.nn.utils.clip_grad_norm_(g, settings.max_grad_norm)
+                optimizer.step()
+                for k, v in stats._asdict().items():
+                    sums[k] = sums.get(k, 0.0) + float(v)
+                sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(grad_norm)
+                count += 1
+                if settings.target_kl is not None and float(stats.approx_kl) > settings.target_kl:
+                    stop = True
+                    break
+            if stop:
                 break
-        if stop:
-            break
+    finally:
+        if pool is not None:
+            pool.shutdown()
     out = {k: v / max(count, 1) for k, v in sums.items()}
     out["explained_variance"] = explained_variance(batch.values, returns)
     out["minibatches"] = float(count)

@@ -144,7 +144,7 @@ class Learner:
 def ppo_settings(cfg: Any) -> PPOSettings:
     return PPOSettings(cfg.epochs, cfg.minibatch, cfg.clip, cfg.vf_coef, cfg.ent_coef, cfg.max_grad_norm,
                        cfg.target_kl, clip_critic_grad=cfg.clip_critic_grad, by_stage=cfg.minibatch_by_stage,
-                       drop_partial=cfg.drop_partial_minibatch)
+                       drop_partial=cfg.drop_partial_minibatch, shards=cfg.torch_threads)
 
 
 class Trainer:

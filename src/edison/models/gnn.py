@@ -401,6 +401,9 @@ class GraphPolicy(nn.Module):
     of its input and of its running normalisation always holds the same feature.
     """
 
+    #: ``evaluate`` reads the module and writes nothing: PPO may call it from several threads.
+    parallel_evaluate = True
+
     def __init__(self, node_dims: Mapping[str, int], max_nodes: int, seed: int = 0,
                  hidden: Sequence[int] | None = None, *, gnn_dim: int = 64, gnn_layers: int = 3,
                  critic_hidden: Sequence[int] = (512, 256), control_log_std: float = 0.0,

@@ -54,6 +54,9 @@ class MLPPolicy(nn.Module):
     """An actor and a critic per stage: ``design``, ``control`` and any ``more_stages`` (for tasks
     whose design steps differ in kind, see ``DesignTask.design_stage``)."""
 
+    #: ``evaluate`` reads the module and writes nothing: PPO may call it from several threads.
+    parallel_evaluate = True
+
     def __init__(self, design: StageSpec, control: StageSpec, hidden: Sequence[int] = (256, 256), seed: int = 0,
                  more_stages: Mapping[str, StageSpec] | None = None):
         super().__init__()
