@@ -23,6 +23,7 @@ if sampling ran at the raw env rate and the update at the matmul peak, one after
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -186,9 +187,14 @@ def main() -> None:
     # torch's FlopCounterMode, sparse ones by their entries) per env step of the batch, and the rate the update achieved.
     from torch.utils.flop_counter import FlopCounterMode
 
+    # Counted on whole minibatches: the counter sees only this thread's operations, and a CPU
+    # update with several torch threads computes parts of each minibatch in other threads (the
+    # same arithmetic).
     aten = torch.ops.aten
+    settings, tr.settings = tr.settings, dataclasses.replace(tr.settings, shards=1)
     with FlopCounterMode(display=False, custom_mapping={aten.mm: _matmul_flops, aten.addmm: _matmul_flops}) as counter:
         tr.update(b)
+    tr.settings = settings
     times = []
     for _ in range(args.update_repeats):  # the update alone, on the learner device
         if tr.learner.device.type == "cuda":
