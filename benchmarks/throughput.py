@@ -184,7 +184,8 @@ def main() -> None:
     out["sampling_over_raw"] = out["sampling_env_steps_per_s"] / raw_w
     out["train_over_raw"] = out["train_env_steps_per_s"] / raw_w
     # How much arithmetic the PPO update is: floating-point operations (matmuls, as counted by
-    # torch's FlopCounterMode, sparse ones by their entries) per env step of the batch, and the rate the update achieved.
+    # torch's FlopCounterMode, sparse ones by their entries) per env step of the batch, and the
+    # rate the update achieved.
     from torch.utils.flop_counter import FlopCounterMode
 
     # Counted on whole minibatches: the counter sees only this thread's operations, and a CPU

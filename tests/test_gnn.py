@@ -477,17 +477,16 @@ def test_sparse_neighbour_sum_equals_the_edge_list_and_torch_geometric(policy, m
     dense = torch.zeros(m, m)
     dense[g.edge_index[1], g.edge_index[0]] = 1.0
     assert torch.equal(adj.to_dense(), dense) and torch.equal(dense, dense.t())
+    monkeypatch.setattr(GraphStack, "partial_min_nodes", 0)  # with `at`, the last layer at those nodes only
     gen = torch.Generator().manual_seed(3)
+    at = torch.tensor([4, 0, 17, 9, 10])
     for stack in (policy.critic.gnn, policy.actors["control"].gnn, GraphStack(7, 16, 1)):
         for conv in stack.convs:  # non-zero biases, so that each one's place is checked
             torch.nn.init.normal_(conv.lin_rel.bias, generator=gen)
         x = torch.randn(m, stack.pre.in_features, generator=gen)
         assert_same_values_and_grads(stack, stack(x, g.edge_index, adj=adj), stack.forward_pyg(x, g.edge_index))
-        monkeypatch.setattr(GraphStack, "partial_min_nodes", 0)  # the last layer at some nodes only
-        at = torch.tensor([4, 0, 17, 9, 10])
         assert_same_values_and_grads(stack, stack(x, g.edge_index, at=at, adj=adj),
                                      stack.forward_pyg(x, g.edge_index)[at])
-        monkeypatch.undo()
 
 
 def test_a_large_batch_evaluates_as_a_small_one_would(policy, monkeypatch):
@@ -497,7 +496,7 @@ def test_a_large_batch_evaluates_as_a_small_one_would(policy, monkeypatch):
     obs = random_obs(rng, "control", np.clip(rng.poisson(7, size=200), 2, MAX_NODES))
     actions = torch.as_tensor(random_actions(rng, "control", obs))
     t = tensors(obs)
-    assert build_graph(t).adj is not None
+    assert build_graph(t).adj is not None and build_graph(t, layers=False).adj is None
     results = []
     for min_nodes in (gnn.ADJACENCY_MIN_NODES, 10**9):
         monkeypatch.setattr(gnn, "ADJACENCY_MIN_NODES", min_nodes)

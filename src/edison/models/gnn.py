@@ -339,8 +339,9 @@ class Graph(NamedTuple):
 ADJACENCY_MIN_NODES = 1024
 
 
-def build_graph(obs: Mapping[str, Any]) -> Graph:
-    """The disjoint union of the batch's trees (vectorised, no loop over graphs)."""
+def build_graph(obs: Mapping[str, Any], layers: bool = True) -> Graph:
+    """The disjoint union of the batch's trees (vectorised, no loop over graphs); without
+    ``layers`` (no graph layer will run on it) the sparse adjacency is not built."""
     mask = torch.as_tensor(obs["node_mask"]).bool()
     if mask.dim() != 2:
         raise ValueError(f"node_mask must be [B, N], got shape {tuple(mask.shape)}")
@@ -365,7 +366,7 @@ def build_graph(obs: Mapping[str, Any]) -> Graph:
     edge_index = torch.stack([torch.cat([child, par]), torch.cat([par, child])])
     root = node_id[torch.arange(b, device=mask.device) * n]
     m = valid.numel()
-    adj = adjacency(edge_index, m) if m >= ADJACENCY_MIN_NODES else None
+    adj = adjacency(edge_index, m) if layers and m >= ADJACENCY_MIN_NODES else None
     return Graph(b, n, valid, batch, edge_index, root, slot_flat[valid], adj)
 
 
@@ -541,7 +542,7 @@ class GraphPolicy(nn.Module):
     @torch.no_grad()
     def update_normalizers(self, stage: str, obs: Mapping[str, Any]) -> None:
         """Merge this batch's valid nodes into the stage actor's and the critic's statistics."""
-        g = build_graph(obs)
+        g = build_graph(obs, layers=False)
         x = self._node_features(stage, obs, g)
         self.actors[stage].norm.update(x)
         self.critic.norm.update(self._critic_input(obs, g, x))
