@@ -56,7 +56,9 @@ def inspect(run: Path, episodes: int) -> dict:
     best_true = cand[int(np.argmax(true))].key
     out["truly_best_of_top50"] = float(true.max())
     out["its_rank_in_run_ranking"] = order.index(best_true) + 1
-    in_top_k = [float(r) for e, r in zip(cand, true) if e.key in order[: t.cfg.top_k]]
+    topk = {e.key for e in t.evaluator.candidates(t.buffer)}  # what the top-k evaluation controls
+    out["it_is_a_top_k_candidate"] = best_true in topk
+    in_top_k = [float(r) for e, r in zip(cand, true) if e.key in topk]
     out["best_true_of_run_top_k"] = max(in_top_k) if in_top_k else None
     if hasattr(task, "generator_design"):
         g = task.generator_design()

@@ -255,7 +255,8 @@ def test_resume_takes_checkpoints_from_before_a_setting_existed_but_not_other_co
 def test_reevaluation_scores_are_deterministic_returns_and_rank_the_best_designs(tmp_path):
     from edison.core.rollout import run_episodes
 
-    t = training.start(cfg(seed=0, reeval_top=6, reeval_episodes=2, top_k=3), tmp_path / "x", task=JumperTask())
+    t = training.start(cfg(seed=0, reeval_top=6, reeval_episodes=2, top_k=3, reeval_deterministic=True),
+                       tmp_path / "x", task=JumperTask())
     designs = [1, 2, 3, 4, 5, 6]
     for d, v in zip(designs, [6.0, 5.0, 4.0, 3.0, 2.0, 1.0]):  # values that say nothing of the designs
         t.buffer.insert(d, v)
@@ -274,6 +275,75 @@ def test_reevaluation_scores_are_deterministic_returns_and_rank_the_best_designs
     assert t.evaluator.rank_by == "score"
     _, _, ranked = t.evaluator.evaluate(t.policy, t.buffer)
     assert sorted(r.key for r in ranked) == sorted(want[:3])
+
+
+def test_reevaluation_samples_actions_as_training_does_and_repeats_exactly(tmp_path):
+    """By default a round controls with sampled actions (the kind of episode a buffer value comes
+    from), from a generator seeded by (seed, iteration): the same scores every time, and those
+    of the mean sampled return, not of mode actions."""
+    from edison.core.rollout import run_episodes
+
+    designs = [2, 3, 4, 5, 6]
+
+    def round_scores(folder, **kw):
+        t = training.start(cfg(seed=0, reeval_top=5, reeval_episodes=8, **kw), tmp_path / folder, task=JumperTask())
+        for d in designs:
+            t.buffer.insert(d, 1.0)
+        t.iteration = 3
+        t.reevaluate()
+        return t, {e.key: e.score for e in t.buffer.entries if e.score is not None}
+
+    t, sampled = round_scores("a")
+    assert sampled == round_scores("b")[1]  # the same round every time
+    seeds = [int(x) for x in np.random.default_rng([0, 5, 3]).integers(0, 2**31 - 1, 8)]
+    gen = torch.Generator().manual_seed(int(np.random.default_rng([0, 6, 3]).integers(0, 2**62)))
+    env = t.task.make_control_env(40, "train")  # the round's designs in its order (equal values: insertion order)
+    want = run_episodes(t.task, env, t.policy, [d for d in designs for _ in seeds], seeds * 5, torch_gen=gen,
+                        deterministic=False).reshape(5, 8).mean(axis=1)
+    mode = run_episodes(t.task, env, t.policy, [d for d in designs for _ in seeds], seeds * 5).reshape(5, 8).mean(axis=1)
+    np.testing.assert_allclose([sampled[d] for d in designs], want)
+    assert not np.allclose(want, mode)  # sampled and mode actions differ on these designs
+    _, moded = round_scores("c", reeval_deterministic=True)
+    np.testing.assert_allclose([moded[d] for d in designs], mode)
+
+
+def test_runs_stored_before_sampled_reevaluation_resume_with_mode_actions():
+    from edison.config import Config
+
+    data = cfg(seed=0).to_json()
+    assert data["reeval_deterministic"] is False
+    del data["reeval_deterministic"]  # a config.json written before the setting existed
+    assert Config.from_json(data).reeval_deterministic is True
+    assert Config.build(data).reeval_deterministic is False  # a new config takes the default
+
+
+def test_a_design_found_after_the_latest_round_can_be_the_best_design(tmp_path):
+    """The top-k candidates are the best scored designs and the best-valued unscored ones: a
+    design that entered the buffer after the round is evaluated, and wins if it is the best."""
+    t = training.start(cfg(seed=0, reeval_top=3, reeval_episodes=2, top_k=2), tmp_path / "x", task=JumperTask())
+    designs = [1, 2, 3, 4, 5, 6]
+    truth = dict(zip(designs, t.evaluator.design_returns(t.policy, designs)))  # the top-k evaluation's own measure
+    order = sorted(designs, key=lambda d: truth[d])
+    best, worst3 = order[-1], order[:3]
+    assert truth[best] > max(truth[d] for d in worst3)
+    for d in designs:  # the three truly worst hold the highest values: the round scores them
+        if d != best:
+            t.buffer.insert(d, 10.0 + worst3.index(d) if d in worst3 else 1.0)
+    t.reevaluate()
+    assert sorted(e.key for e in t.buffer.entries if e.score is not None) == sorted(worst3)
+    t.buffer.insert(best, 5.0)  # found after the round: no score
+    cands = t.evaluator.candidates(t.buffer)
+    scored = sorted(worst3, key=lambda d: -t.buffer.entries[t.buffer._index[d]].score)[:2]
+    unscored = sorted((d for d in designs if d not in worst3), key=lambda d: -t.buffer.entries[t.buffer._index[d]].value)
+    assert [e.key for e in cands] == scored + unscored[:2] and unscored[0] == best
+    metrics, _, ranked = t.evaluator.evaluate(t.policy, t.buffer)
+    assert len(ranked) == 2 and ranked[0].key == best
+    assert metrics["top1_return"] == pytest.approx(truth[best])
+    want = sorted((truth[e.key] for e in cands), reverse=True)[:2]
+    assert [r.eval_return for r in ranked] == pytest.approx(want)
+    # without re-evaluation the candidates are the top_k by value
+    t.evaluator.rank_by = "value"
+    assert [e.key for e in t.evaluator.candidates(t.buffer)] == [e.key for e in t.buffer.top(2)]
 
 
 def test_reeval_every_sets_the_rounds_and_zero_turns_it_off(tmp_path):

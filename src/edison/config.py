@@ -88,7 +88,8 @@ class Config(BaseModel):
     buffer_ema: _float(gt=0.0, le=1.0) = 0.3  #: weight of a new return when a stored design is refreshed
     reeval_every: _int(0, BIG) = 5  #: re-evaluate the best buffered designs every this many iterations (0: never)
     reeval_top: _int(1, 10**6) = 50  #: highest-valued buffered designs re-evaluated per round
-    reeval_episodes: _int(1, 10**4) = 4  #: deterministic episodes per re-evaluated design
+    reeval_episodes: _int(1, 10**4) = 4  #: episodes per re-evaluated design
+    reeval_deterministic: bool = False  #: re-evaluation controls with mode actions (default: sampled, as the training returns its scores replace)
     bandits: _int(1, 1000) = 7  #: bandits in the population K
     bandit_window: _int(1, 10**6) = 100  #: recent returns per arm that define its value
 
@@ -162,8 +163,17 @@ class Config(BaseModel):
 
     @classmethod
     def from_json(cls, data: Any) -> "Config":
-        """A config from its JSON form; keys missing there take their defaults (older run folders)."""
+        """A config from its JSON form (a run folder's or a checkpoint's); keys missing there take
+        their defaults (older run folders), except the settings in :data:`OLDER_RUNS`, which take
+        the value such runs were trained with."""
+        if isinstance(data, dict):
+            data = {**{k: v for k, v in OLDER_RUNS.items() if k not in data}, **data}
         return cls.build(data, "config")
+
+
+#: Settings added after runs were trained without them, and the behaviour those runs had: a
+#: stored config without the key means that value, so resuming an older run goes on as it began.
+OLDER_RUNS: dict[str, Any] = {"reeval_deterministic": True}
 
 
 def available_cores() -> int:

@@ -10,7 +10,8 @@ Rules:
 - re-evaluation (``rescore``): the trainer periodically controls the highest-valued designs
   deterministically over several episodes; each gets that mean as its *score*, and its value is
   replaced by it (later returns are folded in by the EMA again). Scores of designs outside the
-  latest round are dropped, so ``top(k, by="score")`` ranks by the latest round's scores first.
+  latest round are dropped, so ``top(k, by="score")`` ranks by the latest round's scores first
+  (the evaluator's top-k candidates take the best of both kinds, ``Evaluator.candidates``).
 
 Keys are unique: the buffer never holds two designs with the same canonical key, so its size is
 its number of distinct designs.

@@ -2,14 +2,18 @@
 
 - From scratch: the design stage from the null design with mode design actions, then control with
   mode actions, ``episodes`` episodes per evaluation suite; undiscounted returns averaged.
-- Top-k: the ``k`` best buffered designs, each controlled for ``episodes`` episodes on the
-  headline suite; ``top1_return`` is the best of their mean returns. "Best" is by the latest
-  re-evaluation's scores when the run re-evaluates its buffer (``rank_by="score"``), else by
-  buffer value.
+- Top-k: candidate buffered designs, each controlled for ``episodes`` episodes on the headline
+  suite; the ``k`` with the highest mean returns are the best designs and ``top1_return`` is the
+  best of them. The candidates are the ``k`` highest-valued designs; when the run re-evaluates
+  its buffer (``rank_by="score"``), the ``k`` with the highest scores in the latest round plus the
+  ``k`` highest-valued designs that round did not score (found or risen since: their values,
+  training returns, are not comparable with scores, so neither list can stand for the other).
 - Re-evaluation (:meth:`Evaluator.reevaluate`, part of training): the ``n`` highest-valued
-  buffered designs, each controlled deterministically for ``episodes`` episodes of the *training*
-  suite on seeds drawn from ``(seed, iteration)`` (the same seeds for every design of a round,
-  never the evaluation seeds, so the top-k evaluation stays independent of the selection).
+  buffered designs, each controlled for ``episodes`` episodes of the *training* suite on seeds
+  drawn from ``(seed, iteration)`` (the same seeds for every design of a round, never the
+  evaluation seeds, so the top-k evaluation stays independent of the selection), with actions
+  sampled as in training (from a generator seeded by ``(seed, iteration)``) or, with
+  ``deterministic``, mode actions.
 - With a fixed design (control-only training), "from scratch" evaluates that design.
 """
 
@@ -81,7 +85,7 @@ class Evaluator:
         """Mean deterministic return of each design on a suite (default: the headline one)."""
         suite = suite or self.suites[0]
         n = len(designs) * self.episodes
-        env = self._env(suite, min(n, max(self.episodes, self.top_k * self.episodes)))
+        env = self._env(suite, min(n, max(self.episodes, 2 * self.top_k * self.episodes)))  # the candidates at once
         rets = run_episodes(self.task, env, policy, [d for d in designs for _ in self.seeds],
                             self.seeds * len(designs))
         return rets.reshape(len(designs), self.episodes).mean(axis=1)
@@ -91,16 +95,20 @@ class Evaluator:
         be built stays out)."""
         return [e for e in buffer.top(len(buffer), by=by) if self.task.is_finished(e.design)][:k]
 
-    def reevaluate(self, policy: Policy, buffer: DesignBuffer, n: int, episodes: int, iteration: int) -> int:
+    def reevaluate(self, policy: Policy, buffer: DesignBuffer, n: int, episodes: int, iteration: int,
+                   deterministic: bool = False) -> int:
         """One re-evaluation round of the ``n`` highest-valued designs (see the module doc):
-        their scores and values become their mean deterministic returns. Returns the control
-        steps it took."""
+        their scores and values become their mean returns. Returns the control steps it took."""
+        import torch
+
         entries = self._playable(buffer, n)
         seeds = [int(x) for x in np.random.default_rng([self.seed, 5, iteration]).integers(0, 2**31 - 1, episodes)]
+        gen = torch.Generator().manual_seed(int(np.random.default_rng([self.seed, 6, iteration]).integers(0, 2**62)))
         total = len(entries) * episodes
         env = self._env("train", min(total, self.MAX_SLOTS))
         rets, lengths = run_episodes(self.task, env, policy, [e.design for e in entries for _ in seeds],
-                                     seeds * len(entries), with_lengths=True)
+                                     seeds * len(entries), torch_gen=gen, with_lengths=True,
+                                     deterministic=deterministic)
         buffer.rescore([e.key for e in entries], rets.reshape(len(entries), episodes).mean(axis=1).tolist())
         return int(lengths.sum())
 
@@ -118,11 +126,22 @@ class Evaluator:
                 out[f"eval_{suite}"] = r
         return design, out
 
+    def candidates(self, buffer: DesignBuffer) -> list:
+        """The buffered designs the top-k evaluation controls (see the module doc): scored ones
+        first, by score, then the unscored, by value."""
+        if self.rank_by == "value":
+            return self._playable(buffer, self.top_k)
+        order = self._playable(buffer, len(buffer), by="score")
+        return ([e for e in order if e.score is not None][: self.top_k]
+                + [e for e in order if e.score is None][: self.top_k])
+
     def top(self, policy: Policy, buffer: DesignBuffer) -> list[RankedDesign]:
-        entries = self._playable(buffer, self.top_k, by=self.rank_by)
+        """The ``top_k`` best of :meth:`candidates` by their mean return here, best first (ties:
+        candidate order)."""
+        entries = self.candidates(buffer)
         rets = self.design_returns(policy, [e.design for e in entries])
         ranked = [RankedDesign(e.design, e.key, e.value, float(r), e.score) for e, r in zip(entries, rets)]
-        return sorted(ranked, key=lambda r: -r.eval_return)
+        return sorted(ranked, key=lambda r: -r.eval_return)[: self.top_k]
 
     def evaluate(self, policy: Policy, buffer: DesignBuffer) -> tuple[dict[str, float], Any, list[RankedDesign]]:
         design, metrics = self.from_scratch(policy)

@@ -274,10 +274,11 @@ def run_episodes(
     seeds: list[int],
     torch_gen: Any = None,
     with_lengths: bool = False,
+    deterministic: bool = True,
 ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
-    """Deterministic control (mode actions) of ``designs[i]`` with seed ``seeds[i]``; returns the
-    undiscounted returns (and, ``with_lengths``, each episode's control steps). Runs in waves
-    of ``env.num_envs`` slots."""
+    """Control of ``designs[i]`` with seed ``seeds[i]``, with mode actions (``deterministic``) or
+    actions sampled from ``torch_gen``; returns the undiscounted returns (and, ``with_lengths``,
+    each episode's control steps). Runs in waves of ``env.num_envs`` slots."""
     returns = np.zeros(len(designs))
     lengths = np.zeros(len(designs), dtype=np.int64)
     for lo in range(0, len(designs), env.num_envs):
@@ -287,7 +288,7 @@ def run_episodes(
         active = np.ones(hi - lo, dtype=bool)
         while active.any():
             s = np.flatnonzero(active)
-            actions, _ = policy.act("control", env.observe(s), True, torch_gen)
+            actions, _ = policy.act("control", env.observe(s), deterministic, torch_gen)
             res = env.step(s, actions)
             returns[lo + s] += res.reward
             lengths[lo + s] += 1

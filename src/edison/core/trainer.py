@@ -206,10 +206,11 @@ class Trainer:
         """One round of buffer re-evaluation with the current policy; returns its control steps."""
         cfg = self.cfg
         steps = self.evaluator.reevaluate(self.policy, self.buffer, cfg.reeval_top, cfg.reeval_episodes,
-                                          self.iteration)
+                                          self.iteration, deterministic=cfg.reeval_deterministic)
         self.reeval_steps += steps
-        self.logger.info("iteration %d: re-evaluated the %d best buffered designs, %d episodes each (%d control "
-                         "steps)", self.iteration, min(cfg.reeval_top, len(self.buffer)), cfg.reeval_episodes, steps)
+        self.logger.info("iteration %d: re-evaluated the %d best buffered designs, %d episodes each, %s actions "
+                         "(%d control steps)", self.iteration, min(cfg.reeval_top, len(self.buffer)),
+                         cfg.reeval_episodes, "mode" if cfg.reeval_deterministic else "sampled", steps)
         return steps
 
     # -- the loop ------------------------------------------------------------------------------
