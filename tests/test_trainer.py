@@ -277,34 +277,41 @@ def test_reevaluation_scores_are_deterministic_returns_and_rank_the_best_designs
     assert sorted(r.key for r in ranked) == sorted(want[:3])
 
 
-def test_reevaluation_samples_actions_as_training_does_and_repeats_exactly(tmp_path):
-    """By default a round controls with sampled actions (the kind of episode a buffer value comes
-    from), from a generator seeded by (seed, iteration): the same scores every time, and those
-    of the mean sampled return, not of mode actions."""
+def test_reevaluation_scores_with_mode_actions_and_values_with_sampled_ones_and_repeats_exactly(tmp_path):
+    """By default a round scores each design with mode actions (what the top-k evaluation
+    measures) and replaces its value with the mean of episodes with sampled actions (the kind of
+    episode a buffer value comes from), from a generator seeded by (seed, iteration): the same
+    round every time. With reeval_deterministic the value is the score, in one pass."""
     from edison.core.rollout import run_episodes
 
     designs = [2, 3, 4, 5, 6]
 
-    def round_scores(folder, **kw):
+    def round_of(folder, **kw):
         t = training.start(cfg(seed=0, reeval_top=5, reeval_episodes=8, **kw), tmp_path / folder, task=JumperTask())
         for d in designs:
             t.buffer.insert(d, 1.0)
         t.iteration = 3
-        t.reevaluate()
-        return t, {e.key: e.score for e in t.buffer.entries if e.score is not None}
+        steps = t.reevaluate()
+        got = {e.key: (e.score, e.value) for e in t.buffer.entries if e.score is not None}
+        return t, got, steps
 
-    t, sampled = round_scores("a")
-    assert sampled == round_scores("b")[1]  # the same round every time
+    t, got, steps = round_of("a")
+    assert round_of("b")[1:] == (got, steps)  # the same round every time
     seeds = [int(x) for x in np.random.default_rng([0, 5, 3]).integers(0, 2**31 - 1, 8)]
     gen = torch.Generator().manual_seed(int(np.random.default_rng([0, 6, 3]).integers(0, 2**62)))
     env = t.task.make_control_env(40, "train")  # the round's designs in its order (equal values: insertion order)
-    want = run_episodes(t.task, env, t.policy, [d for d in designs for _ in seeds], seeds * 5, torch_gen=gen,
-                        deterministic=False).reshape(5, 8).mean(axis=1)
-    mode = run_episodes(t.task, env, t.policy, [d for d in designs for _ in seeds], seeds * 5).reshape(5, 8).mean(axis=1)
-    np.testing.assert_allclose([sampled[d] for d in designs], want)
-    assert not np.allclose(want, mode)  # sampled and mode actions differ on these designs
-    _, moded = round_scores("c", reeval_deterministic=True)
-    np.testing.assert_allclose([moded[d] for d in designs], mode)
+    batch = ([d for d in designs for _ in seeds], seeds * 5)
+    mode, mode_len = run_episodes(t.task, env, t.policy, *batch, with_lengths=True)
+    sampled, sampled_len = run_episodes(t.task, env, t.policy, *batch, torch_gen=gen, with_lengths=True,
+                                        deterministic=False)
+    mode, sampled = mode.reshape(5, 8).mean(axis=1), sampled.reshape(5, 8).mean(axis=1)
+    assert not np.allclose(mode, sampled)  # the two kinds of episode differ on these designs
+    np.testing.assert_allclose([got[d][0] for d in designs], mode)
+    np.testing.assert_allclose([got[d][1] for d in designs], sampled)
+    assert steps == mode_len.sum() + sampled_len.sum()
+    _, one, one_steps = round_of("c", reeval_deterministic=True)
+    np.testing.assert_allclose([one[d] for d in designs], np.stack([mode, mode], axis=1))
+    assert one_steps == mode_len.sum()
 
 
 def test_runs_stored_before_sampled_reevaluation_resume_with_mode_actions():

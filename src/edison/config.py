@@ -89,7 +89,7 @@ class Config(BaseModel):
     reeval_every: _int(0, BIG) = 5  #: re-evaluate the best buffered designs every this many iterations (0: never)
     reeval_top: _int(1, 10**6) = 50  #: highest-valued buffered designs re-evaluated per round
     reeval_episodes: _int(1, 10**4) = 4  #: episodes per re-evaluated design
-    reeval_deterministic: bool = False  #: re-evaluation controls with mode actions (default: sampled, as the training returns its scores replace)
+    reeval_deterministic: bool = False  #: re-evaluated values are the mode-action scores (default: means of sampled episodes, like the training returns they replace)
     bandits: _int(1, 1000) = 7  #: bandits in the population K
     bandit_window: _int(1, 10**6) = 100  #: recent returns per arm that define its value
 

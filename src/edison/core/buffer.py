@@ -8,8 +8,9 @@ Rules:
   room, or it replaces the lowest-valued entry if ``G`` is higher than that value;
 - sample: ``P(d_i) = softmax(z_i / tau)`` with ``z`` the values standardised inside the buffer;
 - re-evaluation (``rescore``): the trainer periodically controls the highest-valued designs
-  deterministically over several episodes; each gets that mean as its *score*, and its value is
-  replaced by it (later returns are folded in by the EMA again). Scores of designs outside the
+  over several episodes; each gets the mean return with mode actions as its *score*, and its
+  value is replaced by the mean return with sampled actions, the kind of episode values come
+  from (later returns are folded in by the EMA again). Scores of designs outside the
   latest round are dropped, so ``top(k, by="score")`` ranks by the latest round's scores first
   (the evaluator's top-k candidates take the best of both kinds, ``Evaluator.candidates``).
 
@@ -117,17 +118,18 @@ class DesignBuffer:
         order = sorted(range(len(self.entries)), key=key)
         return [self.entries[i] for i in order[:k]]
 
-    def rescore(self, keys: list[Hashable], scores: list[float]) -> None:
+    def rescore(self, keys: list[Hashable], scores: list[float], values: list[float] | None = None) -> None:
         """One re-evaluation round: the designs with these keys get these scores, and their
-        values are replaced by them; every other design loses its score (it is from an older
-        policy)."""
-        if len(keys) != len(scores):
-            raise ValueError("rescore needs one score per key")
+        values are replaced by ``values`` (default: by the scores); every other design loses its
+        score (it is from an older policy)."""
+        values = scores if values is None else values
+        if not len(keys) == len(scores) == len(values):
+            raise ValueError("rescore needs one score and one value per key")
         for e in self.entries:
             e.score = None
-        for k, s in zip(keys, scores):
+        for k, s, v in zip(keys, scores, values):
             e = self.entries[self._index[k]]
-            e.score = e.value = float(s)
+            e.score, e.value = float(s), float(v)
 
     # -- persistence ------------------------------------------------------------------------
     def state_dict(self, to_json: Callable[[Any], Any]) -> dict:

@@ -11,9 +11,10 @@
 - Re-evaluation (:meth:`Evaluator.reevaluate`, part of training): the ``n`` highest-valued
   buffered designs, each controlled for ``episodes`` episodes of the *training* suite on seeds
   drawn from ``(seed, iteration)`` (the same seeds for every design of a round, never the
-  evaluation seeds, so the top-k evaluation stays independent of the selection), with actions
-  sampled as in training (from a generator seeded by ``(seed, iteration)``) or, with
-  ``deterministic``, mode actions.
+  evaluation seeds, so the top-k evaluation stays independent of the selection): with mode
+  actions for their scores, and again with actions sampled as in training (from a generator
+  seeded by ``(seed, iteration)``) for their new values; with ``deterministic``, the scores are
+  the values too (one pass).
 - With a fixed design (control-only training), "from scratch" evaluates that design.
 """
 
@@ -98,19 +99,27 @@ class Evaluator:
     def reevaluate(self, policy: Policy, buffer: DesignBuffer, n: int, episodes: int, iteration: int,
                    deterministic: bool = False) -> int:
         """One re-evaluation round of the ``n`` highest-valued designs (see the module doc):
-        their scores and values become their mean returns. Returns the control steps it took."""
+        their scores become their mean returns with mode actions, their values those with
+        sampled actions (``deterministic``: the scores). Returns the control steps it took."""
         import torch
 
         entries = self._playable(buffer, n)
         seeds = [int(x) for x in np.random.default_rng([self.seed, 5, iteration]).integers(0, 2**31 - 1, episodes)]
-        gen = torch.Generator().manual_seed(int(np.random.default_rng([self.seed, 6, iteration]).integers(0, 2**62)))
-        total = len(entries) * episodes
-        env = self._env("train", min(total, self.MAX_SLOTS))
-        rets, lengths = run_episodes(self.task, env, policy, [e.design for e in entries for _ in seeds],
-                                     seeds * len(entries), torch_gen=gen, with_lengths=True,
-                                     deterministic=deterministic)
-        buffer.rescore([e.key for e in entries], rets.reshape(len(entries), episodes).mean(axis=1).tolist())
-        return int(lengths.sum())
+        env = self._env("train", min(len(entries) * episodes, self.MAX_SLOTS))
+        designs, all_seeds = [e.design for e in entries for _ in seeds], seeds * len(entries)
+
+        def means(**kw) -> tuple[list[float], int]:
+            rets, lengths = run_episodes(self.task, env, policy, designs, all_seeds, with_lengths=True, **kw)
+            return rets.reshape(len(entries), episodes).mean(axis=1).tolist(), int(lengths.sum())
+
+        scores, steps = means()
+        values = None
+        if not deterministic:
+            gen = torch.Generator().manual_seed(int(np.random.default_rng([self.seed, 6, iteration]).integers(0, 2**62)))
+            values, more = means(torch_gen=gen, deterministic=False)
+            steps += more
+        buffer.rescore([e.key for e in entries], scores, values)
+        return steps
 
     def from_scratch(self, policy: Policy) -> tuple[Any, dict[str, float]]:
         if self.fixed_design is not None:  # control-only training: the design is given

@@ -208,9 +208,9 @@ class Trainer:
         steps = self.evaluator.reevaluate(self.policy, self.buffer, cfg.reeval_top, cfg.reeval_episodes,
                                           self.iteration, deterministic=cfg.reeval_deterministic)
         self.reeval_steps += steps
-        self.logger.info("iteration %d: re-evaluated the %d best buffered designs, %d episodes each, %s actions "
-                         "(%d control steps)", self.iteration, min(cfg.reeval_top, len(self.buffer)),
-                         cfg.reeval_episodes, "mode" if cfg.reeval_deterministic else "sampled", steps)
+        self.logger.info("iteration %d: re-evaluated the %d best buffered designs, %d episodes each%s (%d control "
+                         "steps)", self.iteration, min(cfg.reeval_top, len(self.buffer)), cfg.reeval_episodes,
+                         "" if cfg.reeval_deterministic else " with mode and with sampled actions", steps)
         return steps
 
     # -- the loop ------------------------------------------------------------------------------
