@@ -43,6 +43,7 @@ def t2a_index_linear_bound(d_in: int, d_out: int) -> float:
 @pytest.mark.parametrize("out_dim", [3, 5, 1])  # skeleton logits, attribute means, control mean
 def test_joint_specialised_init_matches_index_linear(out_dim):
     num_slots = 40
+    torch.manual_seed(0)  # the draws below are tested against their distribution: fix them
     mlp = SlotMLP(T2A_GNN_DIM, T2A_HDIMS, out_dim, num_slots)
     sizes = [T2A_GNN_DIM, *T2A_HDIMS, out_dim]
     assert len(mlp.weights) == 3
@@ -57,8 +58,9 @@ def test_joint_specialised_init_matches_index_linear(out_dim):
         w64, b64 = w.detach().double(), b.detach().double()
         assert w64.abs().max() <= bound * (1 + 1e-6)
         assert w64.abs().max() >= 0.98 * bound  # uniform over the whole interval
-        assert abs(w64.std().item() - bound / math.sqrt(3.0)) < 0.02 * bound / math.sqrt(3.0)
-        assert abs(w64.mean().item()) < 0.02 * bound
+        n = w64.numel()  # U(-B, B): mean 0 ± B/√(3n), std B/√3 · (1 ± 0.45/√n); five standard errors
+        assert abs(w64.std().item() - bound / math.sqrt(3.0)) < 5 * 0.45 / math.sqrt(n) * bound / math.sqrt(3.0)
+        assert abs(w64.mean().item()) < 5 * bound / math.sqrt(3.0 * n)
         if last:
             assert torch.equal(b, torch.zeros_like(b))
         else:
