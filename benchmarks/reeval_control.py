@@ -25,7 +25,7 @@ from edison.runs import load_run
 
 def inspect(run: Path, designs: int, episodes: int) -> dict:
     r = load_run(run)
-    top = [e for e in r.buffer.top(designs) if r.task.is_finished(e.design)]
+    top = r.evaluator.playable(r.buffer, designs)
     env = r.task.make_control_env(min(len(top) * episodes, 512), "train")
     ds = [e.design for e in top for _ in range(episodes)]
     seeds = list(range(1000, 1000 + episodes)) * len(top)

@@ -30,8 +30,8 @@ def inspect(run: Path, pool: int) -> dict:
     ev, buf, k = r.evaluator, r.buffer, r.config.top_k
     both = ev.candidates(buf)
     # the previous rule: the latest round's scored designs first, then the others by value
-    scored = [e for e in buf.top(len(buf), by="score") if r.task.is_finished(e.design)][:k]
-    cand = [e for e in buf.top(len(buf)) if r.task.is_finished(e.design)][:pool]
+    scored = ev.playable(buf, k, by="score")
+    cand = ev.playable(buf, pool)
     keys = {e.key for e in cand}
     extra = [e for e in both if e.key not in keys]  # candidates outside the pool are measured too
     rets = ev.design_returns(r.policy, [e.design for e in cand + extra])

@@ -91,9 +91,9 @@ class Evaluator:
                             self.seeds * len(designs))
         return rets.reshape(len(designs), self.episodes).mean(axis=1)
 
-    def _playable(self, buffer: DesignBuffer, k: int, by: str = "value") -> list:
-        """The ``k`` best buffered designs that the control stage can run (a null design still to
-        be built stays out)."""
+    def playable(self, buffer: DesignBuffer, k: int, by: str = "value") -> list:
+        """The ``k`` best buffered designs (``buffer.top`` order, ``by`` value or score) that the
+        control stage can run (a null design still to be built stays out)."""
         return [e for e in buffer.top(len(buffer), by=by) if self.task.is_finished(e.design)][:k]
 
     def reevaluate(self, policy: Policy, buffer: DesignBuffer, n: int, episodes: int, iteration: int,
@@ -103,7 +103,7 @@ class Evaluator:
         sampled actions (``deterministic``: the scores). Returns the control steps it took."""
         import torch
 
-        entries = self._playable(buffer, n)
+        entries = self.playable(buffer, n)
         seeds = [int(x) for x in np.random.default_rng([self.seed, 5, iteration]).integers(0, 2**31 - 1, episodes)]
         env = self._env("train", min(len(entries) * episodes, self.MAX_SLOTS))
         designs, all_seeds = [e.design for e in entries for _ in seeds], seeds * len(entries)
@@ -139,8 +139,8 @@ class Evaluator:
         """The buffered designs the top-k evaluation controls (see the module doc): scored ones
         first, by score, then the unscored, by value."""
         if self.rank_by == "value":
-            return self._playable(buffer, self.top_k)
-        order = self._playable(buffer, len(buffer), by="score")
+            return self.playable(buffer, self.top_k)
+        order = self.playable(buffer, len(buffer), by="score")
         return ([e for e in order if e.score is not None][: self.top_k]
                 + [e for e in order if e.score is None][: self.top_k])
 
