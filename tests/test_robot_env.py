@@ -653,3 +653,20 @@ def test_render_fallback_draws_the_robot(name, monkeypatch):
                                   draw_robot(task.null_design()))
     with pytest.raises(RuntimeError):
         RobotTask(name, render="mujoco").render_design(task.null_design())
+
+
+@pytest.mark.parametrize("task", ["swimmer", "locomotion2d", "locomotion3d", "gapcrosser"])
+def test_models_compile_single_threaded_and_identical_to_the_threaded_compiler(task):
+    # The threaded compiler starts a thread pool per model (most of a compile's time); edison asks
+    # for the single-threaded one, which must give the very same model, byte for byte.
+    xml = mjcf.compile_mjcf(full_down(task), SPECS[task])
+    assert xml.count('usethread="false"') == 1
+
+    def saved(text):
+        m = mujoco.MjModel.from_xml_string(text)
+        buf = np.zeros(mujoco.mj_sizeModel(m), dtype=np.uint8)
+        mujoco.mj_saveModel(m, None, buf)
+        return buf
+
+    single, threaded = saved(xml), saved(xml.replace(' usethread="false"', ""))
+    assert single.size == threaded.size and np.array_equal(single, threaded)

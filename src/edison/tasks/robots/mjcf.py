@@ -140,7 +140,9 @@ def compile_mjcf(robot: Robot, spec: RobotSpec, terrain: GapTerrain | None = Non
 
     lines = [
         f'<mujoco model="{robot.spec_name}">',
-        '<compiler angle="radian" inertiafromgeom="true" autolimits="true"/>',
+        # usethread="false": the threaded compiler starts a thread pool for every model with two
+        # or more textures, which took 4.0 ms of a 4.4 ms compile (MuJoCo 4.0.1); the model is the same.
+        '<compiler angle="radian" inertiafromgeom="true" autolimits="true" usethread="false"/>',
         option,
         "<default>",
         f'<joint armature="{number(spec.joint_armature)}" damping="{number(spec.joint_damping)}"/>',
