@@ -153,8 +153,14 @@ def main(argv: list[str] | None = None) -> int:
         from edison.experiments import is_finished
 
         for c in exp.cells:
-            print(f"{'finished' if is_finished(c, source) else 'to run  '}  {c.key}  {c.steps:,} steps"
-                  + (f"  --set {' '.join(c.arm.sets)}" if c.arm.sets else ""))
+            try:
+                status = "finished" if is_finished(c, source) else "to run  "
+            except ValueError as err:  # the folder holds another run (e.g. from an older version)
+                status, c_note = "other   ", f"  ({err})"
+            else:
+                c_note = ""
+            print(f"{status}  {c.key}  {c.steps:,} steps"
+                  + (f"  --set {' '.join(c.arm.sets)}" if c.arm.sets else "") + c_note)
         print(f"{len(exp.cells)} runs, {exp.total_steps():,} env steps")
         return 0
     failed = []
@@ -164,7 +170,11 @@ def main(argv: list[str] | None = None) -> int:
         everything = experiments()
         shared = [(everything[name], source.parent / name) for name in everything
                   if name not in (exp.name, "ptime")]
-        failed = run_experiment(exp, source, scratch, jobs=args.jobs, commit=args.commit, shared=shared)
+        try:
+            failed = run_experiment(exp, source, scratch, jobs=args.jobs, commit=args.commit, shared=shared)
+        except ValueError as err:  # a results folder holding other runs: say so, train nothing
+            print(f"paper.py {exp.name}: {err}", file=sys.stderr)
+            return 2
     report = write_experiment_report(exp, source, command, out=out, per_task_reports=exp.name != "ptime")
     print(f"report: {report}")
     if failed:

@@ -127,6 +127,17 @@ def test_runner_skips_finished_runs_and_reports_partial_grids(tmp_path):
     with pytest.raises(ValueError, match="different run"):
         is_finished(Cell("tetris", arm, 0, 3000), results)
 
+    # A run trained before a later setting existed (its config.json lacks the key) trained as the
+    # setting's older value says, so it is not today's run of the cell; it is one of a cell asking
+    # for that older value.
+    cfg = json.loads((done / "config.json").read_text())
+    assert cfg.pop("reeval_deterministic") is False
+    (done / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="reeval_deterministic: True there, False here"):
+        is_finished(first, results)
+    assert is_finished(Cell("tetris", Arm("transform2act", "transform2act", ("reeval_deterministic=true",)), 0, 2000),
+                       results)
+
 
 def test_an_interrupted_run_resumes_from_its_folder(tmp_path):
     cell = Cell("tetris", Arm("edison", "edison"), 3, 500)

@@ -36,6 +36,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from edison.config import OLDER_RUNS, Config
 from edison.core.checks import check_int
 from edison.core.meta import parse_method
 
@@ -126,7 +127,19 @@ class Cell:
         out: dict[str, Any] = {"task": self.task, "method": name, "seed": self.seed, "steps": self.steps}
         if p is not None:
             out["p"] = p
+        # Settings added after some runs were trained: a run from before one of them trained
+        # otherwise than this cell would, so it is not this cell's run.
+        sets = dict(s.split("=", 1) for s in self.arm.sets)
+        for key in OLDER_RUNS:
+            out[key] = _parse_set(sets[key]) if key in sets else Config.model_fields[key].default
         return out
+
+
+def _parse_set(value: str) -> Any:
+    try:
+        return json.loads(value)
+    except ValueError:
+        return value
 
 
 @dataclass(frozen=True)
@@ -196,6 +209,7 @@ def _check_matches(cell: Cell, folder: Path) -> None:
     """A finished copy must be of this cell: a grid run again with other settings must not
     silently mix old runs into the new report."""
     cfg = _read_json(folder / "config.json") or {}
+    cfg = {**{k: v for k, v in OLDER_RUNS.items() if k not in cfg}, **cfg}  # as Config.from_json reads it
     want = cell.expected_config()
     bad = {k: (cfg.get(k), v) for k, v in want.items() if cfg.get(k) != v}
     if bad:
