@@ -141,7 +141,8 @@ def compile_mjcf(robot: Robot, spec: RobotSpec, terrain: GapTerrain | None = Non
     lines = [
         f'<mujoco model="{robot.spec_name}">',
         # usethread="false": the threaded compiler starts a thread pool for every model with two
-        # or more textures, which took 4.0 ms of a 4.4 ms compile (MuJoCo 4.0.1); the model is the same.
+        # or more textures; a compile took 4.0 ms with it, 0.4-0.6 ms without (MuJoCo 4.0.1, one
+        # core); the model is the same, byte for byte.
         '<compiler angle="radian" inertiafromgeom="true" autolimits="true" usethread="false"/>',
         option,
         "<default>",
