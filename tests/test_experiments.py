@@ -194,3 +194,14 @@ def test_p_sweep_report_draws_the_fixed_p_runs_against_p_beside_the_bandit(tmp_p
     shutil.copytree(cells[2].result_dir(results), cells[2].result_dir(other))
     report = write_experiment_report(only_bandit, other, "python benchmarks/paper.py sweep").read_text()
     assert "against p](" not in report and not list(other.glob("*_vs_p.png"))
+
+
+def test_report_skips_a_task_without_finished_runs_and_its_stale_report(tmp_path):
+    cells = (Cell("tetris", Arm("edison", "edison"), 0, 1000), Cell("pattern", Arm("edison", "edison"), 0, 1000))
+    exp = Experiment("t", "Two tasks", "nothing finished yet", cells)
+    (tmp_path / "tetris" / "runs" / "edison").mkdir(parents=True)  # left empty when runs moved away
+    (tmp_path / "tetris" / "report.md").write_text("# an older grid's report\n")
+    report = write_experiment_report(exp, tmp_path, "python benchmarks/paper.py t").read_text()
+    assert "2 runs, 0 finished" in report
+    assert "tetris/report.md" not in report and "pattern/report.md" not in report
+    assert (tmp_path / "tetris" / "report.md").read_text() == "# an older grid's report\n"

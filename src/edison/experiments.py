@@ -548,9 +548,12 @@ def write_experiment_report(exp: Experiment, results: Path, command: str,
                 if fig is not None:
                     lines += [f"![{task} {col} against p]({fig.name})", ""]
         task_dir = results / task
-        if per_task_reports and (task_dir / "runs").is_dir():
+        # A task none of whose runs has finished gets no per-task report, and one left in its
+        # folder (e.g. from runs since moved away) is not linked.
+        finished = any((c.result_dir(results) / "summary.json").is_file() for c in exp.cells if c.task == task)
+        if per_task_reports and finished:
             write_report(task_dir)
-        if (task_dir / "report.md").is_file():
+        if finished and (task_dir / "report.md").is_file():
             lines += [f"Curves, per-seed numbers and best designs: [{task}/report.md]({link(task + '/report.md')})",
                       "", f"![{task} eval return]({link(task + '/eval_return.png')})", ""]
     if exp.p_time is not None:
