@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import shutil
 from pathlib import Path
 
 import pytest
 
-from edison.experiments import Arm, Cell, Experiment, compare, grid, is_finished, run_experiment, \
+from edison.experiments import Arm, Cell, Experiment, compare, core_groups, grid, is_finished, run_experiment, \
     write_experiment_report
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -205,3 +206,28 @@ def test_report_skips_a_task_without_finished_runs_and_its_stale_report(tmp_path
     assert "2 runs, 0 finished" in report
     assert "tetris/report.md" not in report and "pattern/report.md" not in report
     assert (tmp_path / "tetris" / "report.md").read_text() == "# an older grid's report\n"
+
+
+def test_core_groups_split_the_cores_into_disjoint_shares():
+    assert core_groups([0, 1], 2) == [(0,), (1,)]
+    assert core_groups(range(16), 2) == [tuple(range(8)), tuple(range(8, 16))]
+    assert core_groups([4, 0, 2, 1, 3], 3) == [(0, 1), (2, 3), (4,)]
+    assert core_groups([0], 2) is None
+    with pytest.raises(ValueError):
+        core_groups([0, 1], 0)
+
+
+def test_runs_going_at_once_size_their_auto_threads_to_their_own_cores(tmp_path):
+    arm = Arm("edison", "edison", ("torch_threads=auto",))
+    cells = (Cell("tetris", arm, 0, 600), Cell("tetris", arm, 1, 600))
+    log: list[str] = []
+    assert run_experiment(Experiment("t", "T", "", cells), tmp_path / "r", tmp_path / "s", jobs=2,
+                          log=log.append) == []
+    cores = sorted(os.sched_getaffinity(0))
+    groups = core_groups(cores, 2)
+    threads = {json.loads((c.result_dir(tmp_path / "r") / "config.json").read_text())["torch_threads"] for c in cells}
+    if groups is None:  # one core: nothing to split
+        assert threads == {len(cores)}
+    else:
+        assert threads <= {len(g) for g in groups} and max(threads) < len(cores)
+        assert any(line.startswith("cores per run: ") for line in log)

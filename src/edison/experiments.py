@@ -12,6 +12,11 @@ seed and a budget. :func:`run_experiment` trains every cell that is not finished
   to ``results/<task>/runs/<label>/seed<k>/``. A cell is finished when that copy holds
   ``summary.json``: running the same experiment again skips it, so an interrupted grid goes on
   where it stopped and nothing finished is redone;
+* each run going at a time is pinned to its own share of the cores (:func:`core_groups`), so
+  its ``auto`` workers and threads size themselves to that share (one core each for two runs on
+  a 2-core machine, eight each on 16);
+* a copy whose ``config.json`` says it was trained otherwise (another budget, another method, or
+  before a later setting existed: :data:`edison.config.OLDER_RUNS`) is refused, not mixed in;
 * optionally each finished run's artifacts are committed to git at once (``commit=True``).
 
 :func:`write_experiment_report` writes ``results/report.md`` (the exact command at its top, a
@@ -25,6 +30,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import queue
 import shutil
 import subprocess
 import sys
@@ -275,6 +281,29 @@ def _git_commit(paths: Sequence[Path], message: str, log: Callable[[str], None])
     log("git commit failed: the repository stayed locked")
 
 
+def _affinity() -> list[int]:
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except AttributeError:  # no affinity on this platform: runs share every core
+        return []
+
+
+def core_groups(cores: Sequence[int], jobs: int) -> list[tuple[int, ...]] | None:
+    """``jobs`` disjoint shares of ``cores``, as equal as possible (the first ones one core larger),
+    one per run going at a time; None when there are fewer cores than jobs (no pinning)."""
+    check_int("jobs", jobs, 1)
+    cores = sorted(cores)
+    if len(cores) < jobs:
+        return None
+    size, extra = divmod(len(cores), jobs)
+    out, start = [], 0
+    for j in range(jobs):
+        n = size + (1 if j < extra else 0)
+        out.append(tuple(cores[start:start + n]))
+        start += n
+    return out
+
+
 def _shared_run(cell: Cell, shared: Sequence[tuple[Experiment, Path]]) -> Path | None:
     """The artifacts of a finished run of another grid that is this very run, if any."""
     for other, folder in shared:
@@ -319,15 +348,33 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
     log(f"{exp.name}: {len(exp.cells)} runs, {len(exp.cells) - len(todo)} finished, {len(todo)} to go "
         f"({sum(c.steps for c in todo):,} env steps; {done_steps:,} done), {jobs} at a time")
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    # Each run at a time gets its own share of the cores, so that its "auto" workers and threads
+    # (resolved from its CPU affinity) fill its share and the runs do not oversubscribe the machine.
+    shares: queue.Queue = queue.Queue()
+    groups = core_groups(_affinity(), jobs)
+    for g in groups or [None] * jobs:
+        shares.put(g)
+    if groups is not None and jobs > 1 and todo:
+        log("cores per run: " + ", ".join(",".join(map(str, g)) for g in groups))
 
     def one(cell: Cell) -> tuple[Cell, int, float]:
         folder = cell.scratch_dir(scratch)
         folder.parent.mkdir(parents=True, exist_ok=True)
         t0 = time.time()
         if not (folder / "summary.json").is_file():
-            with open(folder.parent / f"seed{cell.seed}.log", "a") as fh:
-                rc = subprocess.call([python, "-m", "edison.cli", "train", *cell.train_args(folder)],
-                                     stdout=fh, stderr=subprocess.STDOUT, env=env)
+            share = shares.get()
+            try:
+                with open(folder.parent / f"seed{cell.seed}.log", "a") as fh:
+                    proc = subprocess.Popen([python, "-m", "edison.cli", "train", *cell.train_args(folder)],
+                                            stdout=fh, stderr=subprocess.STDOUT, env=env)
+                    if share is not None:  # before the run has imported anything, let alone sized itself
+                        try:
+                            os.sched_setaffinity(proc.pid, share)
+                        except OSError:  # already gone: its exit status says why
+                            pass
+                    rc = proc.wait()
+            finally:
+                shares.put(share)
             if rc != 0:
                 return cell, rc, time.time() - t0
         dest = copy_artifacts(folder, cell.result_dir(results))
