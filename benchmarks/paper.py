@@ -153,14 +153,14 @@ def main(argv: list[str] | None = None) -> int:
         from edison.experiments import is_finished
 
         for c in exp.cells:
+            status, why = "to run  ", ""
             try:
-                status = "finished" if is_finished(c, source) else "to run  "
+                if is_finished(c, source):
+                    status = "finished"
             except ValueError as err:  # the folder holds another run (e.g. from an older version)
-                status, c_note = "other   ", f"  ({err})"
-            else:
-                c_note = ""
+                status, why = "other   ", f"  ({err})"
             print(f"{status}  {c.key}  {c.steps:,} steps"
-                  + (f"  --set {' '.join(c.arm.sets)}" if c.arm.sets else "") + c_note)
+                  + (f"  --set {' '.join(c.arm.sets)}" if c.arm.sets else "") + why)
         print(f"{len(exp.cells)} runs, {exp.total_steps():,} env steps")
         return 0
     failed = []

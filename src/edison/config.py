@@ -20,8 +20,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from edison.core.meta import METHODS, parse_method
 
-__all__ = ["Config", "ConfigError", "FIXED_AT_START", "WHERE_IT_RUNS", "apply_overrides", "available_cores",
-           "resolve", "resolve_auto"]
+__all__ = ["Config", "ConfigError", "FIXED_AT_START", "OLDER_RUNS", "WHERE_IT_RUNS", "apply_overrides",
+           "available_cores", "cpu_affinity", "parse_value", "resolve", "resolve_auto", "with_older_runs"]
 
 
 class ConfigError(ValueError):
@@ -167,7 +167,7 @@ class Config(BaseModel):
         their defaults (older run folders), except the settings in :data:`OLDER_RUNS`, which take
         the value such runs were trained with."""
         if isinstance(data, dict):
-            data = {**{k: v for k, v in OLDER_RUNS.items() if k not in data}, **data}
+            data = with_older_runs(data)
         return cls.build(data, "config")
 
 
@@ -176,12 +176,24 @@ class Config(BaseModel):
 OLDER_RUNS: dict[str, Any] = {"reeval_deterministic": True}
 
 
-def available_cores() -> int:
-    """The cores this process may run on (its CPU affinity, which containers and ``taskset`` narrow)."""
+def with_older_runs(data: dict[str, Any]) -> dict[str, Any]:
+    """A stored config's JSON with each missing :data:`OLDER_RUNS` key set to its older value."""
+    return {**{k: v for k, v in OLDER_RUNS.items() if k not in data}, **data}
+
+
+def cpu_affinity() -> list[int] | None:
+    """The cores this process may run on (its CPU affinity, which containers and ``taskset``
+    narrow), sorted; None on a platform without affinity."""
     try:
-        return max(len(os.sched_getaffinity(0)), 1)
-    except AttributeError:  # no affinity on this platform
-        return max(os.cpu_count() or 1, 1)
+        return sorted(os.sched_getaffinity(0))
+    except AttributeError:
+        return None
+
+
+def available_cores() -> int:
+    """How many cores this process may run on (:func:`cpu_affinity`; else the machine's count)."""
+    cores = cpu_affinity()
+    return max(len(cores), 1) if cores is not None else max(os.cpu_count() or 1, 1)
 
 
 def resolve_auto(cfg: Config, cores: int | None = None) -> Config:

@@ -42,7 +42,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from edison.config import OLDER_RUNS, Config
+from edison.config import OLDER_RUNS, Config, cpu_affinity, parse_value, with_older_runs
 from edison.core.checks import check_int
 from edison.core.meta import parse_method
 
@@ -135,17 +135,10 @@ class Cell:
             out["p"] = p
         # Settings added after some runs were trained: a run from before one of them trained
         # otherwise than this cell would, so it is not this cell's run.
-        sets = dict(s.split("=", 1) for s in self.arm.sets)
+        sets = {k.strip(): v for k, _, v in (s.partition("=") for s in self.arm.sets)}
         for key in OLDER_RUNS:
-            out[key] = _parse_set(sets[key]) if key in sets else Config.model_fields[key].default
+            out[key] = parse_value(sets[key]) if key in sets else Config.model_fields[key].default
         return out
-
-
-def _parse_set(value: str) -> Any:
-    try:
-        return json.loads(value)
-    except ValueError:
-        return value
 
 
 @dataclass(frozen=True)
@@ -215,7 +208,7 @@ def _check_matches(cell: Cell, folder: Path) -> None:
     """A finished copy must be of this cell: a grid run again with other settings must not
     silently mix old runs into the new report."""
     cfg = _read_json(folder / "config.json") or {}
-    cfg = {**{k: v for k, v in OLDER_RUNS.items() if k not in cfg}, **cfg}  # as Config.from_json reads it
+    cfg = with_older_runs(cfg)  # as Config.from_json reads it
     want = cell.expected_config()
     bad = {k: (cfg.get(k), v) for k, v in want.items() if cfg.get(k) != v}
     if bad:
@@ -281,13 +274,6 @@ def _git_commit(paths: Sequence[Path], message: str, log: Callable[[str], None])
     log("git commit failed: the repository stayed locked")
 
 
-def _affinity() -> list[int]:
-    try:
-        return sorted(os.sched_getaffinity(0))
-    except AttributeError:  # no affinity on this platform: runs share every core
-        return []
-
-
 def core_groups(cores: Sequence[int], jobs: int) -> list[tuple[int, ...]] | None:
     """``jobs`` disjoint shares of ``cores``, as equal as possible (the first ones one core larger),
     one per run going at a time; None when there are fewer cores than jobs (no pinning)."""
@@ -302,6 +288,20 @@ def core_groups(cores: Sequence[int], jobs: int) -> list[tuple[int, ...]] | None
         out.append(tuple(cores[start:start + n]))
         start += n
     return out
+
+
+def _train(python: str, args: list[str], log_path: Path, env: dict[str, str], cores: tuple[int, ...] | None) -> int:
+    """Run ``edison train args`` (output appended to ``log_path``) on ``cores`` (None: any);
+    returns its exit status."""
+    with open(log_path, "a") as fh:
+        proc = subprocess.Popen([python, "-m", "edison.cli", "train", *args],
+                                stdout=fh, stderr=subprocess.STDOUT, env=env)
+        if cores is not None:  # before the run has imported anything, let alone sized itself
+            try:
+                os.sched_setaffinity(proc.pid, cores)
+            except OSError:  # already gone: its exit status says why
+                pass
+        return proc.wait()
 
 
 def _shared_run(cell: Cell, shared: Sequence[tuple[Experiment, Path]]) -> Path | None:
@@ -351,7 +351,7 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
     # Each run at a time gets its own share of the cores, so that its "auto" workers and threads
     # (resolved from its CPU affinity) fill its share and the runs do not oversubscribe the machine.
     shares: queue.Queue = queue.Queue()
-    groups = core_groups(_affinity(), jobs)
+    groups = core_groups(cpu_affinity() or [], jobs)  # no affinity on this platform: runs share every core
     for g in groups or [None] * jobs:
         shares.put(g)
     if groups is not None and jobs > 1 and todo:
@@ -364,15 +364,7 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
         if not (folder / "summary.json").is_file():
             share = shares.get()
             try:
-                with open(folder.parent / f"seed{cell.seed}.log", "a") as fh:
-                    proc = subprocess.Popen([python, "-m", "edison.cli", "train", *cell.train_args(folder)],
-                                            stdout=fh, stderr=subprocess.STDOUT, env=env)
-                    if share is not None:  # before the run has imported anything, let alone sized itself
-                        try:
-                            os.sched_setaffinity(proc.pid, share)
-                        except OSError:  # already gone: its exit status says why
-                            pass
-                    rc = proc.wait()
+                rc = _train(python, cell.train_args(folder), folder.parent / f"seed{cell.seed}.log", env, share)
             finally:
                 shares.put(share)
             if rc != 0:
@@ -563,8 +555,8 @@ def write_experiment_report(exp: Experiment, results: Path, command: str,
     def link(p: str) -> str:
         return p if rel == "." else f"{rel}/{p}"
 
-    spent = [json.loads((c.result_dir(results) / "summary.json").read_text()) for c in exp.cells
-             if (c.result_dir(results) / "summary.json").is_file()]  # the finished runs' summaries
+    done = [c for c in exp.cells if (c.result_dir(results) / "summary.json").is_file()]
+    spent = [json.loads((c.result_dir(results) / "summary.json").read_text()) for c in done]  # their summaries
     n_fin = len(spent)
     steps = sorted({c.steps for c in exp.cells})
     lines = [f"# {exp.title}", "", "```", command, "```", "", exp.description, ""]
@@ -597,7 +589,7 @@ def write_experiment_report(exp: Experiment, results: Path, command: str,
         task_dir = results / task
         # A task none of whose runs has finished gets no per-task report, and one left in its
         # folder (e.g. from runs since moved away) is not linked.
-        finished = any((c.result_dir(results) / "summary.json").is_file() for c in exp.cells if c.task == task)
+        finished = any(c.task == task for c in done)
         if per_task_reports and finished:
             write_report(task_dir)
         if finished and (task_dir / "report.md").is_file():
