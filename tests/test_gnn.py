@@ -515,16 +515,22 @@ def test_a_large_batch_evaluates_as_a_small_one_would(policy, monkeypatch):
     policy.zero_grad()
 
 
+def _scale(t: torch.Tensor) -> float:
+    return max(1.0, float(t.detach().abs().max())) if t.numel() else 1.0
+
+
 def assert_same_values_and_grads(module, out, ref):
-    """``out`` equals ``ref`` and so do the gradients they give ``module``'s parameters."""
-    torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-6)
+    """``out`` equals ``ref`` and so do the gradients they give ``module``'s parameters, up to
+    float32 rounding: absolute differences are measured against each tensor's largest entry (a
+    gradient entry near zero is a sum of terms as large as the others, rounded as they are)."""
+    torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-6 * _scale(ref))
     grads = []
     for y in (out, ref):
         module.zero_grad()
         y.square().sum().backward(retain_graph=True)
         grads.append([p.grad.clone() for p in module.parameters()])
     for a, b in zip(*grads):
-        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6 * _scale(b))
 
 
 @pytest.fixture
