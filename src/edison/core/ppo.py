@@ -148,7 +148,7 @@ class PPOBatch:
 
 
 def _take(obs: Mapping[str, torch.Tensor], idx: torch.Tensor) -> dict[str, torch.Tensor]:
-    return {k: v[idx] for k, v in obs.items()}
+    return {k: v.index_select(0, idx) for k, v in obs.items()}
 
 
 def _sharded_gradient(loss_of, parts: list[np.ndarray], params: list[torch.Tensor],
@@ -163,6 +163,10 @@ def _sharded_gradient(loss_of, parts: list[np.ndarray], params: list[torch.Tenso
     n = sum(len(p) for p in parts)
 
     def part(mb: np.ndarray):
+        # In a thread of its own, OpenMP (hence MKL's matmuls) keeps the process's initial team
+        # size whatever the calling thread set: without this, each part's matmuls ran on as many
+        # OpenMP threads as cores, parts x cores threads competing for the cores.
+        torch.set_num_threads(1)
         loss, stats = loss_of(mb)
         w = len(mb) / n
         grads = torch.autograd.grad(loss * w, params, allow_unused=True)
@@ -214,14 +218,15 @@ def ppo_update(policy: Any, optimizer: torch.optim.Optimizer, batch: PPOBatch, s
                 continue
             rows = torch.as_tensor(index_in_stage[sel]).to(dev)
             st = stages[name]
-            lp, ent, v = policy.evaluate(name, _take(st.obs, rows), st.actions[rows])
+            lp, ent, v = policy.evaluate(name, _take(st.obs, rows), st.actions.index_select(0, rows))
             parts_logp.append(lp)
             parts_ent.append(ent)
             parts_v.append(v)
             parts_ids.append(sel)
         ids = torch.as_tensor(np.concatenate(parts_ids)).to(dev)
         return ppo_loss(
-            torch.cat(parts_logp), t_old_logp[ids], t_adv[ids], torch.cat(parts_v), t_ret[ids],
+            torch.cat(parts_logp), t_old_logp.index_select(0, ids), t_adv.index_select(0, ids), torch.cat(parts_v),
+            t_ret.index_select(0, ids),
             torch.cat(parts_ent), settings.clip, settings.vf_coef, settings.ent_coef,
         )
 

@@ -241,11 +241,12 @@ class GraphStack(nn.Module):
             if i == partial:
                 # only the nodes `at`: sum the raw neighbours into them, then one matmul of [sum | self]
                 pos = torch.full((x.shape[0],), -1, dtype=torch.long, device=x.device)
-                pos[at] = torch.arange(at.numel(), device=x.device)
-                e = (pos[dst] >= 0).nonzero().squeeze(1)
-                agg = x.new_zeros(at.numel(), x.shape[1]).index_add_(0, pos[dst[e]], x.index_select(0, src[e]))
+                pos.index_copy_(0, at, torch.arange(at.numel(), device=x.device))
+                e = (pos.index_select(0, dst) >= 0).nonzero().squeeze(1)
+                agg = x.new_zeros(at.numel(), x.shape[1]).index_add_(
+                    0, pos.index_select(0, dst.index_select(0, e)), x.index_select(0, src.index_select(0, e)))
                 w = torch.cat([rel.weight, root.weight], 1)  # [d, 2 in]
-                return torch.relu(torch.addmm(rel.bias, torch.cat([agg, x[at]], 1), w.t()))
+                return torch.relu(torch.addmm(rel.bias, torch.cat([agg, x.index_select(0, at)], 1), w.t()))
             if adj is not None:  # two matmuls (each output contiguous for the sparse matmul)
                 if i == 0:
                     pw, pb = self.pre.weight, self.pre.bias
@@ -263,7 +264,7 @@ class GraphStack(nn.Module):
                 y = x @ w.t()
             y_rel, y_root = y.split(d, 1)
             x = torch.relu((y_root + rel.bias).index_add_(0, dst, y_rel.index_select(0, src)))
-        return x if at is None else x[at]
+        return x if at is None else x.index_select(0, at)
 
     def forward_pyg(self, x: torch.Tensor, edge_index: torch.Tensor) -> torch.Tensor:
         x = self.pre(x)
@@ -290,7 +291,7 @@ class StageActor(nn.Module):
         h = self.norm(x)
         if rows is None:
             return self.head(self.gnn(h, edge_index, adj=adj), SlotRuns.of(slot))
-        out = self.head(self.gnn(h, edge_index, at=rows, adj=adj), SlotRuns.of(slot[rows]))
+        out = self.head(self.gnn(h, edge_index, at=rows, adj=adj), SlotRuns.of(slot.index_select(0, rows)))
         return out.new_zeros(x.shape[0], out.shape[1]).index_copy(0, rows, out)
 
 
@@ -351,23 +352,24 @@ def build_graph(obs: Mapping[str, Any], layers: bool = True) -> Graph:
     flat = mask.reshape(-1)
     slot_flat = torch.as_tensor(obs["slot"]).long().reshape(-1)
     positions = flat.nonzero().squeeze(1)
-    valid = positions[torch.argsort(slot_flat[positions], stable=True)]
+    valid = positions.index_select(0, torch.argsort(slot_flat.index_select(0, positions), stable=True))
     node_id = torch.full_like(slot_flat, -1)  # node index of each flat position (where valid)
-    node_id[valid] = torch.arange(valid.numel(), device=valid.device)
+    node_id.index_copy_(0, valid, torch.arange(valid.numel(), device=valid.device))
     batch = torch.div(valid, n, rounding_mode="floor")
-    parent = torch.as_tensor(obs["parent"]).long().reshape(-1)[valid]
+    parent = torch.as_tensor(obs["parent"]).long().reshape(-1).index_select(0, valid)
     child = (parent >= 0).nonzero().squeeze(1)
-    if child.numel() and not bool((parent[child] < n).all()):
+    parent_child = parent.index_select(0, child)
+    if child.numel() and not bool((parent_child < n).all()):
         raise ValueError("parent indices must lie within the graph")
-    parent_pos = batch[child] * n + parent[child]
-    if child.numel() and not bool(flat[parent_pos].all()):
+    parent_pos = batch.index_select(0, child) * n + parent_child
+    if child.numel() and not bool(flat.index_select(0, parent_pos).all()):
         raise ValueError("a valid node's parent must be a valid node of the same graph")
-    par = node_id[parent_pos]
+    par = node_id.index_select(0, parent_pos)
     edge_index = torch.stack([torch.cat([child, par]), torch.cat([par, child])])
-    root = node_id[torch.arange(b, device=mask.device) * n]
+    root = node_id.index_select(0, torch.arange(b, device=mask.device) * n)
     m = valid.numel()
     adj = adjacency(edge_index, m) if layers and m >= ADJACENCY_MIN_NODES else None
-    return Graph(b, n, valid, batch, edge_index, root, slot_flat[valid], adj)
+    return Graph(b, n, valid, batch, edge_index, root, slot_flat.index_select(0, valid), adj)
 
 
 def _segment_sum(values: torch.Tensor, batch: torch.Tensor, num_graphs: int) -> torch.Tensor:
@@ -377,14 +379,14 @@ def _segment_sum(values: torch.Tensor, batch: torch.Tensor, num_graphs: int) -> 
 def _scatter_back(values: torch.Tensor, g: Graph) -> torch.Tensor:
     """Per-node values ``[M, ...]`` → ``[B, N, ...]`` with zeros on padding."""
     out = values.new_zeros((g.num_graphs * g.width, *values.shape[1:]))
-    out[g.valid] = values
+    out.index_copy_(0, g.valid, values)
     return out.reshape(g.num_graphs, g.width, *values.shape[1:])
 
 
 def _gather_nodes(x: Any, g: Graph) -> torch.Tensor:
     """``[B, N, ...]`` → the valid nodes' rows ``[M, ...]``."""
     t = torch.as_tensor(x)
-    return t.reshape(g.num_graphs * g.width, *t.shape[2:])[g.valid]
+    return t.reshape(g.num_graphs * g.width, *t.shape[2:]).index_select(0, g.valid)
 
 
 class GraphPolicy(nn.Module):
@@ -464,7 +466,7 @@ class GraphPolicy(nn.Module):
         k = self.leading_features if f < c else f
         out[:, :k] = x[:, :k]
         out[:, c - (f - k) : c] = x[:, k:]
-        out[:, c:] = torch.as_tensor(obs["stage"]).to(x.dtype)[g.batch]
+        out[:, c:] = torch.as_tensor(obs["stage"]).to(x.dtype).index_select(0, g.batch)
         return out
 
     def _forward(self, stage: str, obs: Mapping[str, Any], actor: bool = True, counted_only: bool = False,
