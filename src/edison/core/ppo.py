@@ -9,6 +9,7 @@ return is the design policy's learning signal.
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Mapping, NamedTuple
 
@@ -151,6 +152,17 @@ def _take(obs: Mapping[str, torch.Tensor], idx: torch.Tensor) -> dict[str, torch
     return {k: v.index_select(0, idx) for k, v in obs.items()}
 
 
+@contextmanager
+def _torch_threads(n: int):
+    """Run the block with ``n`` torch threads in the calling thread, then restore its count."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def _sharded_gradient(loss_of, parts: list[np.ndarray], params: list[torch.Tensor],
                       pool: ThreadPoolExecutor) -> LossStats:
     """Set ``params``' gradients to the minibatch's (the union of ``parts``), its parts computed
@@ -172,12 +184,7 @@ def _sharded_gradient(loss_of, parts: list[np.ndarray], params: list[torch.Tenso
         grads = torch.autograd.grad(loss * w, params, allow_unused=True)
         return grads, [v * w for v in stats]
 
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        results = list(pool.map(part, parts))
-    finally:
-        torch.set_num_threads(threads)
+    results = list(pool.map(part, parts))
     for i, p in enumerate(params):
         grad = None
         for g, _ in results:
@@ -232,37 +239,45 @@ def ppo_update(policy: Any, optimizer: torch.optim.Optimizer, batch: PPOBatch, s
 
     shards = settings.shards if dev.type == "cpu" and getattr(policy, "parallel_evaluate", False) else 1
     pool = ThreadPoolExecutor(shards) if shards > 1 else None
+    threads = torch.get_num_threads()
     sums: dict[str, float] = {}
     count = 0
     stop = False
-    try:
-        for _ in range(settings.epochs):
-            for mb in minibatch_indices(n, stage_of, settings.minibatch, rng, settings.by_stage, settings.drop_partial):
-                optimizer.zero_grad(set_to_none=True)
-                if pool is not None and len(mb) >= shards * settings.shard_min:
-                    stats = _sharded_gradient(loss_of, np.array_split(mb, shards), params, pool)
-                else:
-                    loss, stats = loss_of(mb)
-                    loss.backward()
-                # Actors and critics share no weights; each parameter group (actors, critics) is
-                # clipped on its own so large value gradients never shrink the policy's step.
-                grad_norm = torch.nn.utils.clip_grad_norm_(groups[0], settings.max_grad_norm)
-                if settings.clip_critic_grad:
-                    for g in groups[1:]:
-                        torch.nn.utils.clip_grad_norm_(g, settings.max_grad_norm)
-                optimizer.step()
-                for k, v in stats._asdict().items():
-                    sums[k] = sums.get(k, 0.0) + float(v)
-                sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(grad_norm)
-                count += 1
-                if settings.target_kl is not None and float(stats.approx_kl) > settings.target_kl:
-                    stop = True
+    # Sharded, the whole update runs on one torch thread here, its gradient clipping and Adam
+    # steps too (small): an OpenMP team started by this thread between minibatches would spin
+    # on a core, waiting for work, while the parts compute (on locomotion2d, 7 % of the update).
+    # A minibatch too small to shard runs whole on every torch thread.
+    with _torch_threads(1 if pool is not None else threads):
+        try:
+            for _ in range(settings.epochs):
+                for mb in minibatch_indices(n, stage_of, settings.minibatch, rng, settings.by_stage,
+                                            settings.drop_partial):
+                    optimizer.zero_grad(set_to_none=True)
+                    if pool is not None and len(mb) >= shards * settings.shard_min:
+                        stats = _sharded_gradient(loss_of, np.array_split(mb, shards), params, pool)
+                    else:
+                        with _torch_threads(threads):
+                            loss, stats = loss_of(mb)
+                            loss.backward()
+                    # Actors and critics share no weights; each parameter group (actors, critics)
+                    # is clipped on its own so large value gradients never shrink the policy's step.
+                    grad_norm = torch.nn.utils.clip_grad_norm_(groups[0], settings.max_grad_norm)
+                    if settings.clip_critic_grad:
+                        for g in groups[1:]:
+                            torch.nn.utils.clip_grad_norm_(g, settings.max_grad_norm)
+                    optimizer.step()
+                    for k, v in stats._asdict().items():
+                        sums[k] = sums.get(k, 0.0) + float(v)
+                    sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(grad_norm)
+                    count += 1
+                    if settings.target_kl is not None and float(stats.approx_kl) > settings.target_kl:
+                        stop = True
+                        break
+                if stop:
                     break
-            if stop:
-                break
-    finally:
-        if pool is not None:
-            pool.shutdown()
+        finally:
+            if pool is not None:
+                pool.shutdown()
     out = {k: v / max(count, 1) for k, v in sums.items()}
     out["explained_variance"] = explained_variance(batch.values, returns)
     out["minibatches"] = float(count)
