@@ -55,6 +55,23 @@ def _matmul_flops(*args, out_val=None, **kwargs) -> int:
 _matmul_flops._get_raw = True  # FlopCounterMode passes the tensors, not their shapes
 
 
+def update_flops(tr: Trainer, batch) -> int:
+    """The matmul FLOPs of one PPO update of ``batch`` (``tr.update``, run once here), counted by
+    torch's FlopCounterMode, sparse matmuls by their entries. Counted on whole minibatches: the
+    counter sees only this thread's operations, and a CPU update with several torch threads
+    computes parts of each minibatch in other threads (the same arithmetic)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    aten = torch.ops.aten
+    settings, tr.settings = tr.settings, dataclasses.replace(tr.settings, shards=1)
+    try:
+        with FlopCounterMode(display=False, custom_mapping={aten.mm: _matmul_flops, aten.addmm: _matmul_flops}) as c:
+            tr.update(batch)
+    finally:
+        tr.settings = settings
+    return c.get_total_flops()
+
+
 def random_actions(obs: dict, rng: np.random.Generator) -> np.ndarray:
     """Uniform random valid actions: masked categorical (block tasks) or torques in [-1, 1]."""
     if "mask" in obs:
@@ -183,19 +200,9 @@ def main() -> None:
     }
     out["sampling_over_raw"] = out["sampling_env_steps_per_s"] / raw_w
     out["train_over_raw"] = out["train_env_steps_per_s"] / raw_w
-    # How much arithmetic the PPO update is: floating-point operations (matmuls, as counted by
-    # torch's FlopCounterMode, sparse ones by their entries) per env step of the batch, and the
+    # How much arithmetic the PPO update is (matmul FLOPs per env step of the batch), and the
     # rate the update achieved.
-    from torch.utils.flop_counter import FlopCounterMode
-
-    # Counted on whole minibatches: the counter sees only this thread's operations, and a CPU
-    # update with several torch threads computes parts of each minibatch in other threads (the
-    # same arithmetic).
-    aten = torch.ops.aten
-    settings, tr.settings = tr.settings, dataclasses.replace(tr.settings, shards=1)
-    with FlopCounterMode(display=False, custom_mapping={aten.mm: _matmul_flops, aten.addmm: _matmul_flops}) as counter:
-        tr.update(b)
-    tr.settings = settings
+    flops = update_flops(tr, b)
     times = []
     for _ in range(args.update_repeats):  # the update alone, on the learner device
         if tr.learner.device.type == "cuda":
@@ -204,7 +211,6 @@ def main() -> None:
         tr.update(b)  # ends with the weights shipped back to the CPU policy
         times.append(time.perf_counter() - t0)
     dt = float(np.median(times))
-    flops = counter.get_total_flops()
     out["update_gflop_per_env_step"] = flops / b.env_steps / 1e9
     out["update_gflop_per_s"] = flops / dt / 1e9
     out["update_env_steps_per_s"] = b.env_steps / dt

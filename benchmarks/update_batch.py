@@ -17,7 +17,6 @@ the update's shapes at the same thread count, measured in the same process.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import pickle
 import shutil
@@ -26,8 +25,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import torch
-from torch.utils.flop_counter import FlopCounterMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import edison.tasks  # noqa: E402,F401
@@ -35,7 +32,7 @@ from edison import training  # noqa: E402
 from edison.config import resolve  # noqa: E402
 from edison.core.task import make_task  # noqa: E402
 from matmul_peak import update_peak  # noqa: E402
-from throughput import _matmul_flops  # noqa: E402
+from throughput import update_flops  # noqa: E402
 
 
 def trainer(task_name: str, threads: int, overrides: list[str], out: Path):
@@ -70,15 +67,9 @@ def main() -> None:
         if saved["task"] != args.task:
             sys.exit(f"{args.batch} holds a {saved['task']} batch; run with --task {saved['task']}")
         batch = saved["batch"]
-        aten = torch.ops.aten
         for threads in args.threads:
             tr = trainer(args.task, threads, saved["set"] + args.set, tmp / f"t{threads}")
-            settings = tr.settings
-            tr.settings = dataclasses.replace(settings, shards=1)  # the counter sees this thread only
-            with FlopCounterMode(
-                    display=False, custom_mapping={aten.mm: _matmul_flops, aten.addmm: _matmul_flops}) as counter:
-                tr.update(batch)
-            tr.settings = settings
+            shards, flops = tr.settings.shards, update_flops(tr, batch)
             times = []
             for _ in range(args.repeats):
                 t0 = time.perf_counter()
@@ -86,12 +77,11 @@ def main() -> None:
                 times.append(time.perf_counter() - t0)
             tr.close()
             peak = update_peak()["peak"]
-            flops = counter.get_total_flops()
             best = min(times)
-            res = {"task": args.task, "env_steps": batch.env_steps, "threads": threads, "shards": settings.shards,
+            res = {"task": args.task, "env_steps": batch.env_steps, "threads": threads, "shards": shards,
                    "update_s": times, "gflop": flops / 1e9, "gflop_per_s": flops / best / 1e9,
                    "peak_gflop_per_s": peak, "update_over_peak": flops / best / 1e9 / peak}
-            print(f"{threads} thread(s), {settings.shards} shard(s): update {', '.join(f'{t:.2f}' for t in times)} s, "
+            print(f"{threads} thread(s), {shards} shard(s): update {', '.join(f'{t:.2f}' for t in times)} s, "
                   f"{res['gflop']:.0f} GFLOP, {res['gflop_per_s']:.1f} GFLOP/s, peak {peak:.1f}, "
                   f"update_over_peak {res['update_over_peak']:.2f}", flush=True)
             if args.json:

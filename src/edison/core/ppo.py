@@ -9,7 +9,7 @@ return is the design policy's learning signal.
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from typing import Any, Mapping, NamedTuple
 
@@ -238,7 +238,6 @@ def ppo_update(policy: Any, optimizer: torch.optim.Optimizer, batch: PPOBatch, s
         )
 
     shards = settings.shards if dev.type == "cpu" and getattr(policy, "parallel_evaluate", False) else 1
-    pool = ThreadPoolExecutor(shards) if shards > 1 else None
     threads = torch.get_num_threads()
     sums: dict[str, float] = {}
     count = 0
@@ -247,37 +246,33 @@ def ppo_update(policy: Any, optimizer: torch.optim.Optimizer, batch: PPOBatch, s
     # steps too (small): an OpenMP team started by this thread between minibatches would spin
     # on a core, waiting for work, while the parts compute (on locomotion2d, 7 % of the update).
     # A minibatch too small to shard runs whole on every torch thread.
-    with _torch_threads(1 if pool is not None else threads):
-        try:
-            for _ in range(settings.epochs):
-                for mb in minibatch_indices(n, stage_of, settings.minibatch, rng, settings.by_stage,
-                                            settings.drop_partial):
-                    optimizer.zero_grad(set_to_none=True)
-                    if pool is not None and len(mb) >= shards * settings.shard_min:
-                        stats = _sharded_gradient(loss_of, np.array_split(mb, shards), params, pool)
-                    else:
-                        with _torch_threads(threads):
-                            loss, stats = loss_of(mb)
-                            loss.backward()
-                    # Actors and critics share no weights; each parameter group (actors, critics)
-                    # is clipped on its own so large value gradients never shrink the policy's step.
-                    grad_norm = torch.nn.utils.clip_grad_norm_(groups[0], settings.max_grad_norm)
-                    if settings.clip_critic_grad:
-                        for g in groups[1:]:
-                            torch.nn.utils.clip_grad_norm_(g, settings.max_grad_norm)
-                    optimizer.step()
-                    for k, v in stats._asdict().items():
-                        sums[k] = sums.get(k, 0.0) + float(v)
-                    sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(grad_norm)
-                    count += 1
-                    if settings.target_kl is not None and float(stats.approx_kl) > settings.target_kl:
-                        stop = True
-                        break
-                if stop:
+    with (ThreadPoolExecutor(shards) if shards > 1 else nullcontext()) as pool, \
+            _torch_threads(1 if pool is not None else threads):
+        for _ in range(settings.epochs):
+            for mb in minibatch_indices(n, stage_of, settings.minibatch, rng, settings.by_stage, settings.drop_partial):
+                optimizer.zero_grad(set_to_none=True)
+                if pool is not None and len(mb) >= shards * settings.shard_min:
+                    stats = _sharded_gradient(loss_of, np.array_split(mb, shards), params, pool)
+                else:
+                    with _torch_threads(threads):
+                        loss, stats = loss_of(mb)
+                        loss.backward()
+                # Actors and critics share no weights; each parameter group (actors, critics) is
+                # clipped on its own so large value gradients never shrink the policy's step.
+                grad_norm = torch.nn.utils.clip_grad_norm_(groups[0], settings.max_grad_norm)
+                if settings.clip_critic_grad:
+                    for g in groups[1:]:
+                        torch.nn.utils.clip_grad_norm_(g, settings.max_grad_norm)
+                optimizer.step()
+                for k, v in stats._asdict().items():
+                    sums[k] = sums.get(k, 0.0) + float(v)
+                sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(grad_norm)
+                count += 1
+                if settings.target_kl is not None and float(stats.approx_kl) > settings.target_kl:
+                    stop = True
                     break
-        finally:
-            if pool is not None:
-                pool.shutdown()
+            if stop:
+                break
     out = {k: v / max(count, 1) for k, v in sums.items()}
     out["explained_variance"] = explained_variance(batch.values, returns)
     out["minibatches"] = float(count)
