@@ -46,6 +46,7 @@ from edison.core.checkpoint import (
     remove_stale_temporaries,
     save_checkpoint,
 )
+from edison.core import interrupt
 from edison.core.evaluate import RankedDesign, ranked_from_json, ranked_to_json, run_evaluator
 from edison.core.ppo import PPOBatch, PPOSettings, StageBatch, gae, ppo_update
 from edison.core.rollout import RolloutBatch, batch_stats
@@ -219,9 +220,11 @@ class Trainer:
 
         A write that fails (disk full, folder not writable) stops the run with an
         :class:`OutputError` naming the newest intact checkpoint; nothing written before is
-        damaged, since every file is replaced atomically."""
+        damaged, since every file is replaced atomically. One Ctrl-C stops it with
+        ``KeyboardInterrupt``, even one that Python drops in a finalizer (see
+        :mod:`edison.core.interrupt`)."""
         try:
-            with self.locked():
+            with interrupt.remembered(), self.locked():
                 return self._run()
         except OSError as e:
             raise self._output_error(e) from None
@@ -277,6 +280,7 @@ class Trainer:
         """One iteration: sample a batch, update, re-evaluate the buffer and evaluate when due,
         log the iteration's row of metrics (returned), checkpoint when due."""
         cfg = self.cfg
+        interrupt.check()
         self.iteration += 1
         t0 = time.perf_counter()
         batch = self.sample()

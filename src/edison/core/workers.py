@@ -34,14 +34,16 @@ from __future__ import annotations
 import copy
 import logging
 import multiprocessing as mp
+import pickle
 import signal
 import traceback
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
 
+from edison.core import interrupt
 from edison.core.bandit import BanditPopulation
 from edison.core.buffer import DesignBuffer
 from edison.core.meta import DesignScheduler
@@ -232,6 +234,39 @@ class InlineSampler(Sampler):
 
 
 # -- worker processes ---------------------------------------------------------------------------
+# Messages go through the pipe pickled by value. ``Connection.send`` would pickle tensors with
+# torch's multiprocessing reductions: into shared memory, handed over by a server thread and
+# released by finalizers, whose state a Ctrl-C can leave half done.
+def _send(conn, obj: Any) -> None:
+    conn.send_bytes(_pickled(obj))
+
+
+def _pickled(obj: Any) -> bytes:
+    return pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def _receive(conn) -> Any:
+    return pickle.loads(conn.recv_bytes())
+
+
+def _request(snap: Snapshot) -> bytes:
+    """A collect request's snapshot, pickled once for every worker; the policy's tensors travel
+    as NumPy arrays (a copy of their bytes, several times faster than pickling tensors)."""
+    policy = {k: v.numpy() if isinstance(v, torch.Tensor) and v.dtype in _NUMPY_DTYPES else v
+              for k, v in snap.policy.items()}
+    return _pickled(replace(snap, policy=policy))
+
+
+def _snapshot(request: bytes) -> Snapshot:
+    snap = pickle.loads(request)
+    snap.policy = {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in snap.policy.items()}
+    return snap
+
+
+_NUMPY_DTYPES = {torch.float64, torch.float32, torch.float16, torch.int64, torch.int32, torch.int16, torch.int8,
+                 torch.uint8, torch.bool}
+
+
 def _process_main(conn, settings: WorkerSettings, index: int) -> None:
     """A worker process: build once, then answer collect requests until told to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle: it stops the workers
@@ -239,21 +274,23 @@ def _process_main(conn, settings: WorkerSettings, index: int) -> None:
     try:
         worker = RolloutWorker(settings, index)
     except BaseException:  # noqa: BLE001 - reported to the driver, which raises it
-        conn.send(("error", traceback.format_exc()))
+        _send(conn, ("error", traceback.format_exc()))
         return
-    conn.send(("ready", None))
+    _send(conn, ("ready", None))
     while True:
         try:
-            msg = conn.recv()
+            msg = _receive(conn)
         except (EOFError, OSError):
             return
         if msg is None:
             return
-        snap, size = msg
+        request, size = msg
         try:
-            conn.send(("ok", worker.collect(snap, size)))
-        except BaseException:  # noqa: BLE001
-            conn.send(("error", traceback.format_exc()))
+            snap = _snapshot(request)
+            reply = _pickled(("ok", worker.collect(snap, size)))
+        except BaseException:  # noqa: BLE001 - reported to the driver, which raises it
+            reply = _pickled(("error", traceback.format_exc()))
+        conn.send_bytes(reply)
 
 
 def _last_line(text: str) -> str:
@@ -268,6 +305,9 @@ class ProcessSampler(Sampler):
     collected again from the same snapshot; the event is logged and counted in ``restarts``. An
     exception inside a worker is raised here as :class:`WorkerError` with the worker's traceback.
     """
+
+    #: seconds between the driver's checks for a dropped Ctrl-C while it waits for a worker
+    POLL_S = 0.2
 
     def __init__(self, settings: WorkerSettings, workers: int, max_restarts: int = 3):
         self.settings = settings
@@ -312,8 +352,13 @@ class ProcessSampler(Sampler):
             raise WorkerError(f"rollout worker {w} died while starting (exit code {self._procs[w].exitcode})")
 
     def _recv(self, w: int) -> tuple[str, Any]:
+        """Worker ``w``'s next reply, or ``("dead", None)``. Waits in short polls, so that a Ctrl-C
+        that Python dropped on the way still stops the run (:func:`edison.core.interrupt.check`)."""
+        conn = self._conns[w]
         try:
-            return self._conns[w].recv()
+            while not conn.poll(self.POLL_S):
+                interrupt.check()
+            return _receive(conn)
         except (EOFError, OSError, ConnectionError):
             return "dead", None
 
@@ -324,11 +369,14 @@ class ProcessSampler(Sampler):
         pending = list(range(self.workers))
         shards: dict[int, Shard] = {}
         deaths = 0
+        request = None
         while pending:
             sent = []
+            interrupt.check()
+            request = _request(snap) if request is None else request
             for w in pending:
                 try:
-                    self._conns[w].send((snap, sizes[w]))
+                    _send(self._conns[w], (request, sizes[w]))
                     sent.append(w)
                 except (BrokenPipeError, OSError):
                     pass  # found dead below
@@ -372,7 +420,7 @@ class ProcessSampler(Sampler):
             if conn is None:
                 continue
             try:
-                conn.send(None)
+                _send(conn, None)
             except (BrokenPipeError, OSError):
                 pass
         for w, p in enumerate(self._procs):

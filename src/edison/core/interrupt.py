@@ -1,0 +1,70 @@
+"""A Ctrl-C that Python would lose, remembered until the run can act on it.
+
+Python raises ``KeyboardInterrupt`` wherever the main thread happens to be when SIGINT arrives.
+Where that is inside a finalizer (an object's ``__del__``, a weakref callback, run by the
+garbage collector at any bytecode), Python prints "Exception ignored in ..." and drops the
+exception: the run goes on as if nothing happened, and the protocol the finalizer was part of may
+be left half done. While :func:`remembered` is active a Ctrl-C is also recorded, a dropped one is
+not printed, and :func:`check` (called where the run waits and between its phases) raises it
+again; so one Ctrl-C always stops the run, with the same ``KeyboardInterrupt`` as always.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from contextlib import contextmanager
+from typing import Iterator
+
+_pending = False  # a Ctrl-C arrived while remembered() was active
+_installed = False  # remembered() is active
+
+
+def pending() -> bool:
+    """Whether a Ctrl-C arrived (inside :func:`remembered`) and has not been acted on."""
+    return _pending
+
+
+def check() -> None:
+    """Raise ``KeyboardInterrupt`` if a Ctrl-C arrived (inside :func:`remembered`): the one Python
+    raised may have been dropped in a finalizer."""
+    if _pending:
+        raise KeyboardInterrupt
+
+
+@contextmanager
+def remembered() -> Iterator[None]:
+    """Remember every Ctrl-C for :func:`check` while the block runs: every ``KeyboardInterrupt``
+    that SIGINT's handler raises (Python's ``default_int_handler`` or a user's handler, which still
+    runs). Only in the main thread and only where SIGINT has a Python handler: where it is ignored
+    (a background job) or left to the system, nothing changes."""
+    global _installed, _pending
+    previous = signal.getsignal(signal.SIGINT)
+    if _installed or threading.current_thread() is not threading.main_thread() or not callable(previous):
+        yield  # an outer block remembers already, or there is nothing to remember here
+        return
+    hook = sys.unraisablehook
+
+    def on_sigint(signum, frame):
+        global _pending
+        try:
+            previous(signum, frame)
+        except KeyboardInterrupt:
+            _pending = True
+            raise
+
+    def on_unraisable(info):
+        if _pending and info.exc_type is KeyboardInterrupt:
+            return  # this Ctrl-C is remembered; check() raises it where the run can stop cleanly
+        hook(info)
+
+    signal.signal(signal.SIGINT, on_sigint)
+    sys.unraisablehook = on_unraisable
+    _installed, _pending = True, False
+    try:
+        yield
+    finally:
+        _installed, _pending = False, False
+        sys.unraisablehook = hook
+        signal.signal(signal.SIGINT, previous)

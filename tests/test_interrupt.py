@@ -1,0 +1,124 @@
+"""One Ctrl-C stops a run, even where Python drops the KeyboardInterrupt it raised (in a finalizer)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+import time
+
+import pytest
+
+import edison.tasks  # noqa: F401
+from edison import training
+from edison.config import resolve
+from edison.core import interrupt
+from edison.core.task import make_task
+from edison.core.workers import ProcessSampler, Snapshot, WorkerSettings, shard_sizes
+
+
+class _DropsCtrlC:
+    """Its finalizer is where the Ctrl-C lands: Python raises KeyboardInterrupt inside ``__del__``,
+    prints it as "Exception ignored" (through ``sys.unraisablehook``) and drops it."""
+
+    def __del__(self):
+        os.kill(os.getpid(), signal.SIGINT)
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:  # SIGINT's handler runs here, between two bytecodes
+            pass
+
+
+def drop_ctrl_c() -> None:
+    _DropsCtrlC()  # freed at once: its __del__ runs here
+
+
+@pytest.fixture
+def unraisable(monkeypatch):
+    seen = []
+    monkeypatch.setattr(sys, "unraisablehook", seen.append)
+    return seen
+
+
+def test_python_drops_a_ctrl_c_that_lands_in_a_finalizer(unraisable):
+    drop_ctrl_c()  # no exception here: that is the trouble
+    assert [u.exc_type for u in unraisable] == [KeyboardInterrupt]
+    interrupt.check()  # outside remembered(): nothing remembered, nothing raised
+
+
+def test_a_dropped_ctrl_c_is_remembered_and_raised_at_the_next_check(unraisable):
+    with interrupt.remembered():
+        drop_ctrl_c()
+        assert interrupt.pending()
+        with pytest.raises(KeyboardInterrupt):
+            interrupt.check()
+    assert unraisable == []  # not printed: the run stops on it instead
+    assert not interrupt.pending() and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert sys.unraisablehook == unraisable.append  # the hooks are given back
+
+
+def test_an_ordinary_ctrl_c_is_raised_as_always_and_other_hooks_still_see_other_errors(unraisable):
+    with interrupt.remembered():
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)
+        with interrupt.remembered():  # nested: the outer block remembers
+            assert signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+
+        class Fails:
+            def __del__(self):
+                raise RuntimeError("not a Ctrl-C")
+
+        Fails()
+    assert [u.exc_type for u in unraisable] == [RuntimeError]
+
+
+def test_an_ignored_ctrl_c_or_a_handler_that_does_not_raise_stays_as_it_was():
+    calls = []
+    for handler in (signal.SIG_IGN, lambda *_: calls.append(1)):
+        previous = signal.signal(signal.SIGINT, handler)
+        try:
+            with interrupt.remembered():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.1)
+                assert not interrupt.pending()
+                interrupt.check()
+        finally:
+            signal.signal(signal.SIGINT, previous)
+    assert calls == [1]
+
+
+def test_a_dropped_ctrl_c_stops_a_sampler_that_waits_for_its_workers(tmp_path, unraisable):
+    user = {"task": "tetris", "steps": 3000, "batch_size": 1000, "hidden": [16, 16], "num_envs": 4, "workers": 2}
+    c = resolve(make_task("tetris").train_defaults, user)
+    t = training.start(c, tmp_path / "r")
+    snap = Snapshot(1, t.policy.state_dict(), t.buffer.state_dict(t.task.design_to_json), t.bandits.state_dict())
+    sampler = ProcessSampler(WorkerSettings.of(c), 2)
+    pids = sampler.pids()
+    previous = signal.signal(signal.SIGUSR1, lambda *_: drop_ctrl_c())
+
+    def wake(sig):
+        for pid in pids:
+            os.kill(pid, sig)
+
+    # A sampler that misses the Ctrl-C returns when the workers go on after 20 s (instead of hanging).
+    resume = threading.Timer(20, wake, (signal.SIGCONT,))
+    # The Ctrl-C is dropped while the driver waits: in a finalizer, run by another signal's handler.
+    drop = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGUSR1))
+    try:
+        wake(signal.SIGSTOP)  # the workers never reply
+        with interrupt.remembered():
+            resume.start()
+            drop.start()
+            t0 = time.perf_counter()
+            with pytest.raises(KeyboardInterrupt):
+                sampler.collect(snap, shard_sizes(c.batch_size, 2))
+            assert time.perf_counter() - t0 < 5
+        assert unraisable == []
+    finally:
+        drop.cancel()
+        resume.cancel()
+        wake(signal.SIGCONT)
+        signal.signal(signal.SIGUSR1, previous)
+        sampler.close()
+    assert all(p is None for p in sampler._procs)
