@@ -32,7 +32,9 @@ ROBOTS = ("swimmer", "locomotion2d", "locomotion3d", "gapcrosser")
 BLOCKS = ("tetris", "pattern")
 BLOCK_STEPS = {"tetris": 300_000, "pattern": 150_000}
 ROBOT_STEPS = 2_000_000
-ABLATION_ROBOT = "locomotion2d"
+#: The robot task of the p sweep and the ablations: Swimmer is in both of the paper's figures (Fig. 16b, 18)
+#: and the cheapest robot to train here.
+ABLATION_ROBOT = "swimmer"
 
 EDISON = Arm("edison", "edison")
 T2A = Arm("transform2act", "transform2act")

@@ -53,7 +53,9 @@ def test_paper_experiments_cover_the_papers_grids():
     psweep = exps["psweep"]
     assert psweep.labels("tetris")[:11] == [f"fixed:{p / 10:.1f}" for p in range(11)]
     assert psweep.labels("tetris")[-1] == "edison" and len(psweep.cells) == 3 * 12 * 3
+    assert psweep.tasks == ["tetris", "pattern", "swimmer"]  # the robot of the paper's Fig. 16b and 18
     abl = exps["ablations"]
+    assert abl.tasks == ["tetris", "pattern", "swimmer"]
     noreeval = [c for c in abl.cells if c.label == "no-reevaluation"]
     assert noreeval and all(c.arm.sets == ("reeval_every=0",) for c in noreeval)
     assert {c.arm.method for c in abl.cells if c.label == "no-exploration"} == {"exploit"}
