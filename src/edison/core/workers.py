@@ -369,11 +369,10 @@ class ProcessSampler(Sampler):
         pending = list(range(self.workers))
         shards: dict[int, Shard] = {}
         deaths = 0
-        request = None
+        request = _request(snap)
         while pending:
             sent = []
             interrupt.check()
-            request = _request(snap) if request is None else request
             for w in pending:
                 try:
                     _send(self._conns[w], (request, sizes[w]))
