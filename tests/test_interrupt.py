@@ -33,6 +33,15 @@ def drop_ctrl_c() -> None:
     _DropsCtrlC()  # freed at once: its __del__ runs here
 
 
+@pytest.fixture(autouse=True)
+def ctrl_c_raises():
+    """SIGINT raises KeyboardInterrupt, as in a terminal, whatever these tests inherit (a shell
+    starts a background job with SIGINT ignored)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 @pytest.fixture
 def unraisable(monkeypatch):
     seen = []
