@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+import torch
 
 import edison.tasks  # noqa: F401
 from edison.config import resolve
@@ -134,3 +135,17 @@ def test_one_worker_in_this_process_records_into_the_run_once_and_as_a_replay_wo
     assert rows(tmp_path / "shared") == rows(tmp_path / "copied") and len(rows(tmp_path / "shared")) == 3
     assert shared.buffer.state_dict(shared.task.design_to_json) == copied.buffer.state_dict(copied.task.design_to_json)
     assert shared.bandits.state_dict() == copied.bandits.state_dict()
+
+
+def test_a_collect_request_carries_the_policy_state_exactly():
+    from edison.core.workers import _request, _snapshot
+
+    state = make_task("locomotion3d").make_policy([16, 16], 0).state_dict()  # float32 and float64 tensors
+    state = {**state, "own_array": np.arange(3), "bf16": torch.ones(2, dtype=torch.bfloat16), "step": 7}
+    got = _snapshot(_request(Snapshot(4, state, None, None)))
+    assert got.iteration == 4 and list(got.policy) == list(state)
+    for k, v in state.items():
+        assert type(got.policy[k]) is type(v), k  # a policy's own array stays an array
+        if isinstance(v, torch.Tensor):
+            assert got.policy[k].dtype == v.dtype and torch.equal(got.policy[k], v)
+    np.testing.assert_array_equal(got.policy["own_array"], state["own_array"])

@@ -249,22 +249,24 @@ def _receive(conn) -> Any:
     return pickle.loads(conn.recv_bytes())
 
 
+#: tensor dtypes NumPy holds: policy tensors of these travel as arrays
+_NUMPY_DTYPES = {torch.float64, torch.float32, torch.float16, torch.int64, torch.int32, torch.int16, torch.int8,
+                 torch.uint8, torch.bool}
+
+
 def _request(snap: Snapshot) -> bytes:
     """A collect request's snapshot, pickled once for every worker; the policy's tensors travel
-    as NumPy arrays (a copy of their bytes, several times faster than pickling tensors)."""
-    policy = {k: v.numpy() if isinstance(v, torch.Tensor) and v.dtype in _NUMPY_DTYPES else v
-              for k, v in snap.policy.items()}
-    return _pickled(replace(snap, policy=policy))
+    as NumPy arrays (a copy of their bytes, several times faster than pickling tensors), named so
+    that only they become tensors again (a policy's own arrays stay arrays)."""
+    as_arrays = [k for k, v in snap.policy.items() if isinstance(v, torch.Tensor) and v.dtype in _NUMPY_DTYPES]
+    policy = {**snap.policy, **{k: snap.policy[k].numpy() for k in as_arrays}}
+    return _pickled((replace(snap, policy=policy), as_arrays))
 
 
 def _snapshot(request: bytes) -> Snapshot:
-    snap = pickle.loads(request)
-    snap.policy = {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in snap.policy.items()}
+    snap, as_arrays = pickle.loads(request)
+    snap.policy.update({k: torch.from_numpy(snap.policy[k]) for k in as_arrays})
     return snap
-
-
-_NUMPY_DTYPES = {torch.float64, torch.float32, torch.float16, torch.int64, torch.int32, torch.int16, torch.int8,
-                 torch.uint8, torch.bool}
 
 
 def _process_main(conn, settings: WorkerSettings, index: int) -> None:
