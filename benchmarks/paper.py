@@ -127,6 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scratch", type=Path, default=None,
                     help="full run folders with checkpoints (default runs/paper/<experiment>)")
     ap.add_argument("--commit", action="store_true", help="git-commit each finished run's artifacts")
+    ap.add_argument("--progress-every", type=float, default=600.0, metavar="SECONDS",
+                    help="seconds between progress lines while runs train (default 600)")
     ap.add_argument("--dry-run", action="store_true", help="list the grid and what is finished, train nothing")
     ap.add_argument("--report-only", action="store_true", help="rebuild the report from finished runs")
     args = ap.parse_args(argv)
@@ -134,6 +136,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--seeds must be >= 1 (got {args.seeds})")
     if args.steps is not None and args.steps < 1:
         ap.error(f"--steps must be >= 1 (got {args.steps})")
+    if not args.progress_every > 0:
+        ap.error(f"--progress-every must be > 0 seconds (got {args.progress_every})")
     tasks = [t.strip() for t in args.tasks.split(",")] if args.tasks else None
     exp = experiments(args.seeds, args.steps, tasks)[args.experiment]
     if tasks is not None and set(tasks) - set(exp.tasks):
@@ -173,7 +177,8 @@ def main(argv: list[str] | None = None) -> int:
         shared = [(everything[name], source.parent / name) for name in everything
                   if name not in (exp.name, "ptime")]
         try:
-            failed = run_experiment(exp, source, scratch, jobs=args.jobs, commit=args.commit, shared=shared)
+            failed = run_experiment(exp, source, scratch, jobs=args.jobs, commit=args.commit, shared=shared,
+                                    progress_every=args.progress_every)
         except ValueError as err:  # a results folder holding other runs: say so, train nothing
             print(f"paper.py {exp.name}: {err}", file=sys.stderr)
             return 2

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from edison.experiments import Arm, Cell, Experiment, compare, core_groups, grid, is_finished, run_experiment, \
-    write_experiment_report
+from edison.experiments import Arm, Cell, Experiment, compare, core_groups, grid, is_finished, progress_line, \
+    run_experiment, write_experiment_report
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -99,9 +99,15 @@ def test_runner_skips_finished_runs_and_reports_partial_grids(tmp_path):
     second = Cell("tetris", other, 0, 2000)
     exp2 = Experiment("t", "T", "two runs", (first, second), reference="transform2act")
     log.clear()
-    assert run_experiment(exp2, results, scratch, jobs=2, log=log.append) == []
+    assert run_experiment(exp2, results, scratch, jobs=2, log=log.append, progress_every=0.2) == []
     assert "2 runs, 1 finished, 1 to go" in log[0]
     assert [line for line in log[1:] if "tetris/transform2act" in line] == []
+    # While it trains, the runner says how far the running run is (its own metrics.csv).
+    progress = [line for line in log if line.startswith("progress: ")]
+    assert progress, log
+    shown = [int(line.split("tetris/edison/seed0 ")[1].split("/")[0].replace(",", "")) for line in progress]
+    assert shown == sorted(shown) and 0 <= shown[0] and shown[-1] <= 2000
+    assert all("/2,000; " in line and " env steps to go, " in line for line in progress)
     assert (done / "summary.json").stat().st_mtime_ns == stamp
     assert json.loads((done / "summary.json").read_text()) == summary
     assert is_finished(second, results)
@@ -140,6 +146,28 @@ def test_runner_skips_finished_runs_and_reports_partial_grids(tmp_path):
         is_finished(first, results)
     assert is_finished(Cell("tetris", Arm("transform2act", "transform2act", ("reeval_deterministic=true",)), 0, 2000),
                        results)
+
+
+def test_progress_line_counts_each_runs_own_steps_and_the_grid_left(tmp_path):
+    def metrics(cell, *steps):
+        folder = cell.scratch_dir(tmp_path)
+        folder.mkdir(parents=True)
+        (folder / "metrics.csv").write_text("iteration,env_steps\n" + "".join(f"{i},{s}\n" for i, s in enumerate(steps)))
+
+    a, b, c = (Cell("tetris", Arm(m, m), 0, 3000) for m in ("edison", "transform2act", "exploit"))
+    waiting_fresh = Cell("pattern", Arm("edison", "edison"), 1, 2000)
+    metrics(a, 400, 1400)  # resumed at 400, 1000 steps in 10 s: 100 steps/s
+    metrics(b, 1000)  # no step since it started: no rate yet
+    metrics(c, 500)  # waiting, interrupted earlier at 500 of its 3000
+    line = progress_line({a: (100.0, 400), b: (105.0, 1000)}, tmp_path, [c, waiting_fresh], now=110.0)
+    # left: 1600 + 2000 (running) + 2500 + 2000 (waiting) = 8100 steps at 100 steps/s
+    assert line == ("progress: tetris/edison/seed0 1,400/3,000, tetris/transform2act/seed0 1,000/3,000; "
+                    "8,100 env steps to go, about 1m21s at the current rate")
+    line = progress_line({b: (105.0, 1000)}, tmp_path, [], now=110.0)
+    assert line.endswith("; 2,000 env steps to go, time left not known yet")
+    # a folder being written, or without metrics yet, counts as no steps
+    (b.scratch_dir(tmp_path) / "metrics.csv").write_text("iteration,env_steps\n0,")
+    assert progress_line({b: (105.0, 0)}, tmp_path, [], now=110.0).startswith("progress: tetris/transform2act/seed0 0/3,000;")
 
 
 def test_an_interrupted_run_resumes_from_its_folder(tmp_path):

@@ -17,7 +17,9 @@ seed and a budget. :func:`run_experiment` trains every cell that is not finished
   a 2-core machine, eight each on 16);
 * a copy whose ``config.json`` says it was trained otherwise (another budget, another method, or
   before a later setting existed: :data:`edison.config.OLDER_RUNS`) is refused, not mixed in;
-* optionally each finished run's artifacts are committed to git at once (``commit=True``).
+* optionally each finished run's artifacts are committed to git at once (``commit=True``);
+* while runs train, a line every ten minutes (``progress_every``) says each running run's env
+  steps so far and about how long the rest of the grid takes at their rates.
 
 :func:`write_experiment_report` writes ``results/report.md`` (the exact command at its top, a
 table per task with mean ± std over seeds and a verdict against a reference method, the budget
@@ -27,6 +29,7 @@ as a share of the paper's 50M steps) and one ordinary sweep report per task
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import os
@@ -34,8 +37,9 @@ import queue
 import shutil
 import subprocess
 import sys
+import threading
 import time
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
@@ -44,6 +48,7 @@ import numpy as np
 
 from edison.config import OLDER_RUNS, Config, cpu_affinity, parse_value, with_older_runs
 from edison.core.checks import check_int
+from edison.core.runlog import format_duration
 from edison.core.meta import parse_method
 
 __all__ = [
@@ -318,17 +323,48 @@ def _shared_run(cell: Cell, shared: Sequence[tuple[Experiment, Path]]) -> Path |
     return None
 
 
+def steps_done(folder: Path) -> int:
+    """The env steps a run folder's ``metrics.csv`` has reached (0 before its first iteration)."""
+    try:
+        with open(Path(folder) / "metrics.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+        return int(float(rows[-1]["env_steps"])) if rows else 0
+    except (OSError, KeyError, ValueError, TypeError):  # not written yet, or being replaced
+        return 0
+
+
+def progress_line(running: dict[Cell, tuple[float, int]], scratch: Path, waiting: Sequence[Cell],
+                  now: float) -> str:
+    """One line on a grid at work: each running cell's env steps against its budget, the env steps
+    left to the grid (``waiting``: its cells not started yet) and the time they take at the running
+    cells' rates since they started (``running``: cell -> (start time, its env steps then)). Each
+    run's steps are what its ``metrics.csv`` says, so the line reads the runs' folders only."""
+    parts, rate = [], 0.0
+    left = sum(c.steps - min(steps_done(c.scratch_dir(scratch)), c.steps) for c in waiting)  # resumed ones
+    for cell, (t0, steps0) in running.items():
+        steps = min(steps_done(cell.scratch_dir(scratch)), cell.steps)
+        parts.append(f"{cell.key} {steps:,}/{cell.steps:,}")
+        left += cell.steps - steps
+        if now > t0 and steps > steps0:
+            rate += (steps - steps0) / (now - t0)
+    when = f"about {format_duration(left / rate)} at the current rate" if rate > 0 else "time left not known yet"
+    return f"progress: {', '.join(parts)}; {left:,} env steps to go, {when}"
+
+
 def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2, commit: bool = False,
                    log: Callable[[str], None] = print, python: str = sys.executable,
-                   shared: Sequence[tuple[Experiment, Path]] = ()) -> list[str]:
+                   shared: Sequence[tuple[Experiment, Path]] = (), progress_every: float = 600.0) -> list[str]:
     """Train every unfinished cell (``jobs`` at a time), copy each finished run's artifacts into
-    ``results`` and (``commit``) commit them; returns the keys of the cells that failed.
+    ``results`` and (``commit``) commit them; returns the keys of the cells that failed. Every
+    ``progress_every`` seconds without a run finishing, one :func:`progress_line` is logged.
 
     ``shared`` lists other grids with their results folders: a cell that is the same run as a
     finished cell of one of them (same task, method, overrides, seed, budget and task arguments;
     :attr:`Cell.identity`) takes a copy of its artifacts instead of training again."""
     results, scratch = Path(results), Path(scratch)
     check_int("jobs", jobs, 1)
+    if not progress_every > 0:
+        raise ValueError(f"progress_every must be > 0 seconds (got {progress_every})")
     todo = []
     for c in exp.cells:
         if is_finished(c, results):
@@ -356,16 +392,25 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
         shares.put(g)
     if groups is not None and jobs > 1 and todo:
         log("cores per run: " + ", ".join(",".join(map(str, g)) for g in groups))
+    running: dict[Cell, tuple[float, int]] = {}  # the cells training now: start time, env steps then
+    started: set[Cell] = set()
+    lock = threading.Lock()
 
     def one(cell: Cell) -> tuple[Cell, int, float]:
+        with lock:
+            started.add(cell)
         folder = cell.scratch_dir(scratch)
         folder.parent.mkdir(parents=True, exist_ok=True)
         t0 = time.time()
         if not (folder / "summary.json").is_file():
             share = shares.get()
+            with lock:
+                running[cell] = (time.time(), steps_done(folder))
             try:
                 rc = _train(python, cell.train_args(folder), folder.parent / f"seed{cell.seed}.log", env, share)
             finally:
+                with lock:
+                    running.pop(cell, None)
                 shares.put(share)
             if rc != 0:
                 return cell, rc, time.time() - t0
@@ -377,13 +422,23 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
 
     failed = []
     with ThreadPoolExecutor(max_workers=jobs) as pool:
-        futures = [pool.submit(one, c) for c in todo]
-        for i, fut in enumerate(as_completed(futures), start=1):
-            cell, rc, dt = fut.result()
-            status = "done" if rc == 0 else f"FAILED (exit {rc}; see {cell.scratch_dir(scratch).parent}/seed{cell.seed}.log)"
-            log(f"[{i}/{len(todo)}] {cell.key} {status} in {dt:.0f}s")
-            if rc != 0:
-                failed.append(cell.key)
+        pending = {pool.submit(one, c) for c in todo}
+        finished = 0
+        while pending:
+            done, pending = wait(pending, timeout=progress_every, return_when=FIRST_COMPLETED)
+            if not done:
+                with lock:
+                    now_running, waiting = dict(running), [c for c in todo if c not in started]
+                if now_running:
+                    log(progress_line(now_running, scratch, waiting, time.time()))
+                continue
+            for fut in sorted(done, key=lambda f: f.result()[0].key):
+                cell, rc, dt = fut.result()
+                finished += 1
+                status = "done" if rc == 0 else f"FAILED (exit {rc}; see {cell.scratch_dir(scratch).parent}/seed{cell.seed}.log)"
+                log(f"[{finished}/{len(todo)}] {cell.key} {status} in {dt:.0f}s")
+                if rc != 0:
+                    failed.append(cell.key)
     return failed
 
 
