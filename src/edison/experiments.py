@@ -29,7 +29,6 @@ as a share of the paper's 50M steps) and one ordinary sweep report per task
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -325,12 +324,14 @@ def _shared_run(cell: Cell, shared: Sequence[tuple[Experiment, Path]]) -> Path |
 
 def steps_done(folder: Path) -> int:
     """The env steps a run folder's ``metrics.csv`` has reached (0 before its first iteration)."""
+    from edison.report.plots import read_metrics
+
     try:
-        with open(Path(folder) / "metrics.csv", newline="") as f:
-            rows = list(csv.DictReader(f))
-        return int(float(rows[-1]["env_steps"])) if rows else 0
-    except (OSError, KeyError, ValueError, TypeError):  # not written yet, or being replaced
+        steps = read_metrics(folder).get("env_steps", np.zeros(0))
+    except OSError:  # being replaced
         return 0
+    steps = steps[np.isfinite(steps)]
+    return int(steps[-1]) if steps.size else 0
 
 
 def progress_line(running: dict[Cell, tuple[float, int]], scratch: Path, waiting: Sequence[Cell],
@@ -393,19 +394,17 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
     if groups is not None and jobs > 1 and todo:
         log("cores per run: " + ", ".join(",".join(map(str, g)) for g in groups))
     running: dict[Cell, tuple[float, int]] = {}  # the cells training now: start time, env steps then
-    started: set[Cell] = set()
     lock = threading.Lock()
 
     def one(cell: Cell) -> tuple[Cell, int, float]:
-        with lock:
-            started.add(cell)
         folder = cell.scratch_dir(scratch)
         folder.parent.mkdir(parents=True, exist_ok=True)
         t0 = time.time()
         if not (folder / "summary.json").is_file():
             share = shares.get()
+            start = (time.time(), steps_done(folder))
             with lock:
-                running[cell] = (time.time(), steps_done(folder))
+                running[cell] = start
             try:
                 rc = _train(python, cell.train_args(folder), folder.parent / f"seed{cell.seed}.log", env, share)
             finally:
@@ -422,17 +421,19 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
 
     failed = []
     with ThreadPoolExecutor(max_workers=jobs) as pool:
-        pending = {pool.submit(one, c) for c in todo}
+        cell_of = {pool.submit(one, c): c for c in todo}
+        pending = set(cell_of)
         finished = 0
         while pending:
             done, pending = wait(pending, timeout=progress_every, return_when=FIRST_COMPLETED)
             if not done:
+                waiting = [cell_of[f] for f in pending if not f.running()]  # not started yet
                 with lock:
-                    now_running, waiting = dict(running), [c for c in todo if c not in started]
+                    now_running = dict(running)
                 if now_running:
                     log(progress_line(now_running, scratch, waiting, time.time()))
                 continue
-            for fut in sorted(done, key=lambda f: f.result()[0].key):
+            for fut in sorted(done, key=lambda f: cell_of[f].key):
                 cell, rc, dt = fut.result()
                 finished += 1
                 status = "done" if rc == 0 else f"FAILED (exit {rc}; see {cell.scratch_dir(scratch).parent}/seed{cell.seed}.log)"
