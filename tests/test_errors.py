@@ -170,6 +170,39 @@ def test_ctrl_c_with_workers_is_one_message_naming_the_folder(tmp_path):
     assert err.strip().splitlines() == [f"edison: interrupted; continue with `edison train --resume {out}`"], err
 
 
+def test_sigterm_stops_a_run_with_workers_as_ctrl_c_does(tmp_path):
+    """``kill`` (or a batch scheduler) sends the driver alone a SIGTERM, here with SIGINT ignored
+    as in a background job: the run stops as on a Ctrl-C, stops its workers and frees its folder."""
+    out = tmp_path / "terminated"
+    cmd = [sys.executable, "-m", "edison.cli", "train", "--task", "tetris", "--workers", "2", "--steps", "10000000",
+           "--out", str(out), *TINY]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONPATH=SRC), start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        deadline = time.time() + 120
+        while not list_checkpoints(out):
+            assert proc.poll() is None and time.time() < deadline, proc.stderr.read() if proc.poll() else ""
+            time.sleep(0.2)
+        time.sleep(1.0)
+        os.kill(proc.pid, signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines() == [f"edison: interrupted; continue with `edison train --resume {out}`"], err
+    from edison.core.runfolder import lock_folder
+
+    lock_folder(out).release()  # free: no run holds it
+    with pytest.raises(ProcessLookupError):  # the workers (in the run's process group) are gone
+        deadline = time.time() + 10
+        while time.time() < deadline:
+            os.killpg(proc.pid, 0)
+            time.sleep(0.2)
+
+
 # -- 7, 8, 9. checkpoints --------------------------------------------------------------------------------
 def test_checkpoint_with_other_python_objects_is_not_loaded(run, capsys):
     newest = list_checkpoints(run)[-1]

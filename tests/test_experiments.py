@@ -261,3 +261,69 @@ def test_runs_going_at_once_size_their_auto_threads_to_their_own_cores(tmp_path)
     else:
         assert threads <= {len(g) for g in groups} and max(threads) < len(cores)
         assert any(line.startswith("cores per run: ") for line in log)
+
+
+_GRID_SCRIPT = """
+import sys
+from pathlib import Path
+from edison.experiments import Arm, Cell, Experiment, run_experiment
+arm = Arm("edison", "edison", ("batch_size=256", "num_envs=4", "eval_every=1000", "checkpoint_every=1"))
+cells = tuple(Cell("tetris", arm, seed, 10**7) for seed in range(3))
+try:
+    run_experiment(Experiment("t", "T", "", cells), Path(sys.argv[1]), Path(sys.argv[2]), jobs=2,
+                   log=lambda line: print(line, flush=True))
+except KeyboardInterrupt:
+    print("grid interrupted", flush=True)
+    sys.exit(130)
+"""
+
+
+def _processes_naming(text: str) -> list[int]:
+    out = []
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and text in (proc / "cmdline").read_bytes().decode(errors="replace"):
+                out.append(int(proc.name))
+        except OSError:
+            continue
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="finds the runs' processes in /proc")
+def test_ctrl_c_stops_the_grids_running_runs_once_each_and_starts_no_more(tmp_path):
+    """A Ctrl-C at the terminal (SIGINT to the runner's process group) interrupts each running run
+    once (it stops, resumable from its last checkpoint) and starts none of the runs still waiting."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from edison.core.checkpoint import list_checkpoints
+
+    results, scratch = tmp_path / "results", tmp_path / "scratch"
+    arm = Arm("edison", "edison", ("batch_size=256", "num_envs=4", "eval_every=1000", "checkpoint_every=1"))
+    cells = [Cell("tetris", arm, seed, 10**7) for seed in range(3)]
+    runner = subprocess.Popen([sys.executable, "-c", _GRID_SCRIPT, str(results), str(scratch)],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        deadline = time.time() + 240
+        while not all(list_checkpoints(c.scratch_dir(scratch)) for c in cells[:2]):
+            assert runner.poll() is None and time.time() < deadline, runner.stdout.read() if runner.poll() else ""
+            time.sleep(0.5)
+        os.killpg(runner.pid, signal.SIGINT)  # what the terminal sends: the runs are in groups of their own
+        out, _ = runner.communicate(timeout=120)
+        assert runner.returncode == 130, out
+        assert "interrupted: stopping 2 running runs" in out and out.rstrip().endswith("grid interrupted"), out
+        assert _processes_naming(str(scratch)) == [], "no run goes on training after the grid stopped"
+        assert not cells[2].scratch_dir(scratch).exists(), "the waiting run never started"
+        for c in cells[:2]:
+            folder = c.scratch_dir(scratch)
+            log = (folder.parent / f"seed{c.seed}.log").read_text()
+            assert log.count("edison: interrupted; continue with `edison train --resume") == 1, log
+            assert c.train_args(folder)[0] == "--resume" and list_checkpoints(folder)
+            assert not (folder / "summary.json").exists() and not c.result_dir(results).exists()
+    finally:
+        for pid in _processes_naming(str(scratch)):
+            os.kill(pid, signal.SIGKILL)
+        if runner.poll() is None:
+            runner.kill()

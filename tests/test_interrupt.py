@@ -97,6 +97,27 @@ def test_an_ignored_ctrl_c_or_a_handler_that_does_not_raise_stays_as_it_was():
     assert calls == [1]
 
 
+def test_a_sigterm_stops_the_block_as_a_ctrl_c_would_and_an_ignored_one_stays_ignored():
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as in a background job: SIGTERM still stops it
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with interrupt.remembered():
+                assert signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(5)
+                pytest.fail("SIGTERM did not stop the block")
+        assert not interrupt.pending() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        with interrupt.remembered():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.1)
+            assert not interrupt.pending()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def test_a_dropped_ctrl_c_stops_a_sampler_that_waits_for_its_workers(tmp_path, unraisable):
     user = {"task": "tetris", "steps": 3000, "batch_size": 1000, "hidden": [16, 16], "num_envs": 4, "workers": 2}
     c = resolve(make_task("tetris").train_defaults, user)

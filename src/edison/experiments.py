@@ -34,6 +34,7 @@ import math
 import os
 import queue
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -294,18 +295,43 @@ def core_groups(cores: Sequence[int], jobs: int) -> list[tuple[int, ...]] | None
     return out
 
 
-def _train(python: str, args: list[str], log_path: Path, env: dict[str, str], cores: tuple[int, ...] | None) -> int:
-    """Run ``edison train args`` (output appended to ``log_path``) on ``cores`` (None: any);
-    returns its exit status."""
-    with open(log_path, "a") as fh:
-        proc = subprocess.Popen([python, "-m", "edison.cli", "train", *args],
-                                stdout=fh, stderr=subprocess.STDOUT, env=env)
-        if cores is not None:  # before the run has imported anything, let alone sized itself
-            try:
-                os.sched_setaffinity(proc.pid, cores)
-            except OSError:  # already gone: its exit status says why
-                pass
-        return proc.wait()
+def _start(python: str, args: list[str], log: Any, env: dict[str, str], cores: tuple[int, ...] | None) -> subprocess.Popen:
+    """Start ``edison train args`` (output to the open file ``log``) on ``cores`` (None: any), in
+    its own process group: a Ctrl-C at the terminal reaches the runner alone, which passes exactly
+    one on to each run (see :func:`_stop`)."""
+    proc = subprocess.Popen([python, "-m", "edison.cli", "train", *args], stdout=log, stderr=subprocess.STDOUT,
+                            env=env, process_group=0)
+    if cores is not None:  # before the run has imported anything, let alone sized itself
+        try:
+            os.sched_setaffinity(proc.pid, cores)
+        except OSError:  # already gone: its exit status says why
+            pass
+    return proc
+
+
+def _stop(procs: Sequence[subprocess.Popen], log: Callable[[str], None]) -> None:
+    """Stop the running runs as a Ctrl-C would (a SIGTERM, which ``edison train`` takes as one even
+    where a shell started the grid with SIGINT ignored) and wait for them; a second Ctrl-C while
+    waiting kills them. Either way each resumes from its last checkpoint."""
+    live = [p for p in procs if p.poll() is None]
+    if not live:
+        return
+    log(f"interrupted: stopping {len(live)} running run{'s' if len(live) > 1 else ''} "
+        "(the same command resumes the grid; Ctrl-C again to kill them)")
+    for p in live:
+        try:
+            p.send_signal(signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+    try:
+        for p in live:
+            p.wait()
+    except KeyboardInterrupt:
+        for p in live:
+            p.kill()
+        for p in live:
+            p.wait()
+        raise
 
 
 def _shared_run(cell: Cell, shared: Sequence[tuple[Experiment, Path]]) -> Path | None:
@@ -394,6 +420,8 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
     if groups is not None and jobs > 1 and todo:
         log("cores per run: " + ", ".join(",".join(map(str, g)) for g in groups))
     running: dict[Cell, tuple[float, int]] = {}  # the cells training now: start time, env steps then
+    procs: dict[Cell, subprocess.Popen] = {}  # their processes
+    stopping = threading.Event()  # interrupted: start no more runs
     lock = threading.Lock()
 
     def one(cell: Cell) -> tuple[Cell, int, float]:
@@ -403,13 +431,18 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
         if not (folder / "summary.json").is_file():
             share = shares.get()
             start = (time.time(), steps_done(folder))
-            with lock:
-                running[cell] = start
             try:
-                rc = _train(python, cell.train_args(folder), folder.parent / f"seed{cell.seed}.log", env, share)
+                with open(folder.parent / f"seed{cell.seed}.log", "a") as fh:
+                    with lock:
+                        if stopping.is_set():  # the grid was interrupted before this run started
+                            return cell, None, 0.0
+                        proc = procs[cell] = _start(python, cell.train_args(folder), fh, env, share)
+                        running[cell] = start
+                    rc = proc.wait()
             finally:
                 with lock:
                     running.pop(cell, None)
+                    procs.pop(cell, None)
                 shares.put(share)
             if rc != 0:
                 return cell, rc, time.time() - t0
@@ -424,22 +457,31 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
         cell_of = {pool.submit(one, c): c for c in todo}
         pending = set(cell_of)
         finished = 0
-        while pending:
-            done, pending = wait(pending, timeout=progress_every, return_when=FIRST_COMPLETED)
-            if not done:
-                waiting = [cell_of[f] for f in pending if not f.running()]  # not started yet
-                with lock:
-                    now_running = dict(running)
-                if now_running:
-                    log(progress_line(now_running, scratch, waiting, time.time()))
-                continue
-            for fut in sorted(done, key=lambda f: cell_of[f].key):
-                cell, rc, dt = fut.result()
-                finished += 1
-                status = "done" if rc == 0 else f"FAILED (exit {rc}; see {cell.scratch_dir(scratch).parent}/seed{cell.seed}.log)"
-                log(f"[{finished}/{len(todo)}] {cell.key} {status} in {dt:.0f}s")
-                if rc != 0:
-                    failed.append(cell.key)
+        try:
+            while pending:
+                done, pending = wait(pending, timeout=progress_every, return_when=FIRST_COMPLETED)
+                if not done:
+                    waiting = [cell_of[f] for f in pending if not f.running()]  # not started yet
+                    with lock:
+                        now_running = dict(running)
+                    if now_running:
+                        log(progress_line(now_running, scratch, waiting, time.time()))
+                    continue
+                for fut in sorted(done, key=lambda f: cell_of[f].key):
+                    cell, rc, dt = fut.result()
+                    finished += 1
+                    status = "done" if rc == 0 else f"FAILED (exit {rc}; see {cell.scratch_dir(scratch).parent}/seed{cell.seed}.log)"
+                    log(f"[{finished}/{len(todo)}] {cell.key} {status} in {dt:.0f}s")
+                    if rc != 0:
+                        failed.append(cell.key)
+        except BaseException:  # Ctrl-C (or an error here): start nothing more, stop what runs
+            with lock:
+                stopping.set()
+                live = list(procs.values())
+            for fut in pending:
+                fut.cancel()
+            _stop(live, log)
+            raise
     return failed
 
 

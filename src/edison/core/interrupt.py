@@ -7,6 +7,10 @@ exception: the run goes on as if nothing happened, and the protocol the finalize
 be left half done. While :func:`remembered` is active a Ctrl-C is also recorded, a dropped one is
 not printed, and :func:`check` (called where the run waits and between its phases) raises it
 again; so one Ctrl-C always stops the run, with the same ``KeyboardInterrupt`` as always.
+
+A SIGTERM (what ``kill``, a batch scheduler or the experiment runner sends) stops the run the same
+way, where nothing else handles it: without this it would end the process at once, between a
+checkpoint and the next, with the worker processes and the run folder's lock left to chance.
 """
 
 from __future__ import annotations
@@ -38,10 +42,14 @@ def remembered() -> Iterator[None]:
     """Remember every Ctrl-C for :func:`check` while the block runs: every ``KeyboardInterrupt``
     that SIGINT's handler raises (Python's ``default_int_handler`` or a user's handler, which still
     runs). Only in the main thread and only where SIGINT has a Python handler: where it is ignored
-    (a background job) or left to the system, nothing changes."""
+    (a background job) or left to the system, nothing changes. A SIGTERM left to the system raises
+    ``KeyboardInterrupt`` too (remembered the same way) while the block runs."""
     global _installed, _pending
     previous = signal.getsignal(signal.SIGINT)
-    if _installed or threading.current_thread() is not threading.main_thread() or not callable(previous):
+    term = signal.getsignal(signal.SIGTERM)
+    catch_int = callable(previous)  # not ignored, not left to the system
+    catch_term = term == signal.SIG_DFL  # an ignored SIGTERM, or someone else's handler, stays as it is
+    if _installed or threading.current_thread() is not threading.main_thread() or not (catch_int or catch_term):
         yield  # an outer block remembers already, or there is nothing to remember here
         return
     hook = sys.unraisablehook
@@ -54,12 +62,20 @@ def remembered() -> Iterator[None]:
             _pending = True
             raise
 
+    def on_sigterm(signum, frame):
+        global _pending
+        _pending = True
+        raise KeyboardInterrupt
+
     def on_unraisable(info):
         if _pending and info.exc_type is KeyboardInterrupt:
             return  # this Ctrl-C is remembered; check() raises it where the run can stop cleanly
         hook(info)
 
-    signal.signal(signal.SIGINT, on_sigint)
+    if catch_int:
+        signal.signal(signal.SIGINT, on_sigint)
+    if catch_term:
+        signal.signal(signal.SIGTERM, on_sigterm)
     sys.unraisablehook = on_unraisable
     _installed, _pending = True, False
     try:
@@ -67,4 +83,7 @@ def remembered() -> Iterator[None]:
     finally:
         _installed, _pending = False, False
         sys.unraisablehook = hook
-        signal.signal(signal.SIGINT, previous)
+        if catch_int:
+            signal.signal(signal.SIGINT, previous)
+        if catch_term:
+            signal.signal(signal.SIGTERM, term)
