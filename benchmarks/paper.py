@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import shlex
-import signal
 import sys
 from pathlib import Path
 
@@ -115,10 +114,6 @@ def grid_command(args: argparse.Namespace, out: Path) -> str:
     return " ".join(shlex.quote(p) for p in parts)
 
 
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("experiment", choices=["main", "blocks", "psweep", "ablations", "ptime"])
@@ -181,7 +176,6 @@ def main(argv: list[str] | None = None) -> int:
         everything = experiments()
         shared = [(everything[name], source.parent / name) for name in everything
                   if name not in (exp.name, "ptime")]
-        previous = signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops the grid the way Ctrl-C does
         try:
             failed = run_experiment(exp, source, scratch, jobs=args.jobs, commit=args.commit, shared=shared,
                                     progress_every=args.progress_every)
@@ -192,8 +186,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f"paper.py {exp.name}: interrupted; the same command resumes the grid "
                   "(finished runs are kept, stopped ones continue from their checkpoints)", file=sys.stderr)
             return 130
-        finally:
-            signal.signal(signal.SIGTERM, previous)
     report = write_experiment_report(exp, source, command, out=out, per_task_reports=exp.name != "ptime")
     print(f"report: {report}")
     if failed:

@@ -2,7 +2,20 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
+
+
+def processes_naming(text: str) -> list[int]:
+    """The processes on this machine whose command line holds ``text`` (from ``/proc``)."""
+    out = []
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and text in (proc / "cmdline").read_bytes().decode(errors="replace"):
+                out.append(int(proc.name))
+        except OSError:
+            continue
+    return out
 
 
 class _Stopped(Exception):

@@ -203,6 +203,45 @@ def test_sigterm_stops_a_run_with_workers_as_ctrl_c_does(tmp_path):
             time.sleep(0.2)
 
 
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="finds the runs' processes in /proc")
+def test_kill_stops_a_sweep_in_the_background_its_runs_once_each_and_starts_no_more(tmp_path):
+    """``kill`` on a sweep started in the background (SIGINT ignored, as a shell does): the sweep
+    stops its running runs (each once, resumable), starts none of the waiting ones, and says how
+    to continue."""
+    from interrupt import processes_naming
+
+    from edison.sweep import run_folder
+
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "edison.cli", "sweep", "--task", "tetris", "--methods", "edison", "--seeds", "3",
+           "--jobs", "2", "--steps", "10000000", "--out", str(out), *TINY[:-1]]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONPATH=SRC), start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    runs = [run_folder(out, "edison", seed) for seed in range(3)]
+    try:
+        deadline = time.time() + 240
+        while not all(list_checkpoints(r) for r in runs[:2]):
+            assert proc.poll() is None and time.time() < deadline, proc.communicate() if proc.poll() else ""
+            time.sleep(0.5)
+        os.kill(proc.pid, signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        for pid in processes_naming(str(out)):
+            os.kill(pid, signal.SIGKILL)
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, (stdout, stderr)
+    assert "interrupted: stopping 2 running runs" in stdout, stdout
+    assert stderr.strip().splitlines()[-1] == "edison: interrupted; run the same sweep command to continue it", stderr
+    assert processes_naming(str(out)) == [], "no run goes on training after the sweep stopped"
+    assert not runs[2].exists(), "the waiting run never started"
+    for r in runs[:2]:
+        log = (r.parent / f"{r.name}.log").read_text()
+        assert log.count("edison: interrupted; continue with `edison train --resume") == 1, log
+        assert not (r / "summary.json").exists()
+
+
 # -- 7, 8, 9. checkpoints --------------------------------------------------------------------------------
 def test_checkpoint_with_other_python_objects_is_not_loaded(run, capsys):
     newest = list_checkpoints(run)[-1]

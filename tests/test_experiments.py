@@ -278,17 +278,6 @@ except KeyboardInterrupt:
 """
 
 
-def _processes_naming(text: str) -> list[int]:
-    out = []
-    for proc in Path("/proc").iterdir():
-        try:
-            if proc.name.isdigit() and text in (proc / "cmdline").read_bytes().decode(errors="replace"):
-                out.append(int(proc.name))
-        except OSError:
-            continue
-    return out
-
-
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="finds the runs' processes in /proc")
 def test_ctrl_c_stops_the_grids_running_runs_once_each_and_starts_no_more(tmp_path):
     """A Ctrl-C at the terminal (SIGINT to the runner's process group) interrupts each running run
@@ -297,6 +286,8 @@ def test_ctrl_c_stops_the_grids_running_runs_once_each_and_starts_no_more(tmp_pa
     import subprocess
     import sys
     import time
+
+    from interrupt import processes_naming
 
     from edison.core.checkpoint import list_checkpoints
 
@@ -314,7 +305,7 @@ def test_ctrl_c_stops_the_grids_running_runs_once_each_and_starts_no_more(tmp_pa
         out, _ = runner.communicate(timeout=120)
         assert runner.returncode == 130, out
         assert "interrupted: stopping 2 running runs" in out and out.rstrip().endswith("grid interrupted"), out
-        assert _processes_naming(str(scratch)) == [], "no run goes on training after the grid stopped"
+        assert processes_naming(str(scratch)) == [], "no run goes on training after the grid stopped"
         assert not cells[2].scratch_dir(scratch).exists(), "the waiting run never started"
         for c in cells[:2]:
             folder = c.scratch_dir(scratch)
@@ -323,7 +314,7 @@ def test_ctrl_c_stops_the_grids_running_runs_once_each_and_starts_no_more(tmp_pa
             assert c.train_args(folder)[0] == "--resume" and list_checkpoints(folder)
             assert not (folder / "summary.json").exists() and not c.result_dir(results).exists()
     finally:
-        for pid in _processes_naming(str(scratch)):
+        for pid in processes_naming(str(scratch)):
             os.kill(pid, signal.SIGKILL)
         if runner.poll() is None:
             runner.kill()

@@ -34,7 +34,6 @@ import math
 import os
 import queue
 import shutil
-import signal
 import subprocess
 import sys
 import threading
@@ -47,9 +46,11 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from edison.config import OLDER_RUNS, Config, cpu_affinity, parse_value, with_older_runs
+from edison.core import interrupt
 from edison.core.checks import check_int
 from edison.core.runlog import format_duration
 from edison.core.meta import parse_method
+from edison.launch import TrainProcesses
 
 __all__ = [
     "Arm",
@@ -295,45 +296,6 @@ def core_groups(cores: Sequence[int], jobs: int) -> list[tuple[int, ...]] | None
     return out
 
 
-def _start(python: str, args: list[str], log: Any, env: dict[str, str], cores: tuple[int, ...] | None) -> subprocess.Popen:
-    """Start ``edison train args`` (output to the open file ``log``) on ``cores`` (None: any), in
-    its own process group: a Ctrl-C at the terminal reaches the runner alone, which passes exactly
-    one on to each run (see :func:`_stop`)."""
-    proc = subprocess.Popen([python, "-m", "edison.cli", "train", *args], stdout=log, stderr=subprocess.STDOUT,
-                            env=env, process_group=0)
-    if cores is not None:  # before the run has imported anything, let alone sized itself
-        try:
-            os.sched_setaffinity(proc.pid, cores)
-        except OSError:  # already gone: its exit status says why
-            pass
-    return proc
-
-
-def _stop(procs: Sequence[subprocess.Popen], log: Callable[[str], None]) -> None:
-    """Stop the running runs as a Ctrl-C would (a SIGTERM, which ``edison train`` takes as one even
-    where a shell started the grid with SIGINT ignored) and wait for them; a second Ctrl-C while
-    waiting kills them. Either way each resumes from its last checkpoint."""
-    live = [p for p in procs if p.poll() is None]
-    if not live:
-        return
-    log(f"interrupted: stopping {len(live)} running run{'s' if len(live) > 1 else ''} "
-        "(the same command resumes the grid; Ctrl-C again to kill them)")
-    for p in live:
-        try:
-            p.send_signal(signal.SIGTERM)
-        except ProcessLookupError:
-            pass
-    try:
-        for p in live:
-            p.wait()
-    except KeyboardInterrupt:
-        for p in live:
-            p.kill()
-        for p in live:
-            p.wait()
-        raise
-
-
 def _shared_run(cell: Cell, shared: Sequence[tuple[Experiment, Path]]) -> Path | None:
     """The artifacts of a finished run of another grid that is this very run, if any."""
     for other, folder in shared:
@@ -420,8 +382,7 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
     if groups is not None and jobs > 1 and todo:
         log("cores per run: " + ", ".join(",".join(map(str, g)) for g in groups))
     running: dict[Cell, tuple[float, int]] = {}  # the cells training now: start time, env steps then
-    procs: dict[Cell, subprocess.Popen] = {}  # their processes
-    stopping = threading.Event()  # interrupted: start no more runs
+    procs = TrainProcesses(python)
     lock = threading.Lock()
 
     def one(cell: Cell) -> tuple[Cell, int, float]:
@@ -433,16 +394,15 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
             start = (time.time(), steps_done(folder))
             try:
                 with open(folder.parent / f"seed{cell.seed}.log", "a") as fh:
+                    proc = procs.start(cell.train_args(folder), fh, env, share)
+                    if proc is None:  # the grid was interrupted before this run started
+                        return cell, None, 0.0
                     with lock:
-                        if stopping.is_set():  # the grid was interrupted before this run started
-                            return cell, None, 0.0
-                        proc = procs[cell] = _start(python, cell.train_args(folder), fh, env, share)
                         running[cell] = start
-                    rc = proc.wait()
+                    rc = procs.wait(proc)
             finally:
                 with lock:
                     running.pop(cell, None)
-                    procs.pop(cell, None)
                 shares.put(share)
             if rc != 0:
                 return cell, rc, time.time() - t0
@@ -453,7 +413,8 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
         return cell, 0, time.time() - t0
 
     failed = []
-    with ThreadPoolExecutor(max_workers=jobs) as pool:
+    # A SIGTERM (`kill`) stops the grid as a Ctrl-C does, where nothing else handles it.
+    with interrupt.remembered(), ThreadPoolExecutor(max_workers=jobs) as pool:
         cell_of = {pool.submit(one, c): c for c in todo}
         pending = set(cell_of)
         finished = 0
@@ -475,12 +436,9 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
                     if rc != 0:
                         failed.append(cell.key)
         except BaseException:  # Ctrl-C (or an error here): start nothing more, stop what runs
-            with lock:
-                stopping.set()
-                live = list(procs.values())
             for fut in pending:
                 fut.cancel()
-            _stop(live, log)
+            procs.stop(log)
             raise
     return failed
 

@@ -9,17 +9,17 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
+from edison.core import interrupt
 from edison.core.checkpoint import atomic_write_json, list_checkpoints
 from edison.core.checks import check_int
 from edison.core.meta import parse_method
 from edison.core.runfolder import check_path, claim, is_fresh, lock_folder, write_marker
+from edison.launch import TrainProcesses
 
 
 def run_folder(out: Path, label: str, seed: int) -> Path:
@@ -143,18 +143,28 @@ def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, 
         else:
             args = _train_args(task, name, p, seed, steps, folder, str(folder), list(overrides), list(task_args))
             with open(log_path, "a") as log:
-                rc = subprocess.call([sys.executable, "-m", "edison.cli", "train", *args],
-                                     stdout=log, stderr=subprocess.STDOUT, env=env)
+                proc = procs.start(args, log, env)
+                if proc is None:  # the sweep was interrupted before this run started
+                    return f"{label}/seed{seed}", None, 0.0
+                rc = procs.wait(proc)
         return f"{label}/seed{seed}", rc, time.time() - t0
 
-    with ThreadPoolExecutor(max_workers=jobs) as pool:
+    procs = TrainProcesses()
+    # A SIGTERM (`kill`) stops the sweep as a Ctrl-C does, where nothing else handles it.
+    with interrupt.remembered(), ThreadPoolExecutor(max_workers=jobs) as pool:
         futures = [pool.submit(one, r, f) for r, f in todo]
-        for i, fut in enumerate(as_completed(futures), start=1):
-            name, rc, dt = fut.result()
-            status = "done" if rc == 0 else f"FAILED (exit {rc}; see its .log)"
-            print(f"[{i}/{len(todo)}] {name} {status} in {dt:.0f}s", flush=True)
-            if rc != 0:
-                failures.append(name)
+        try:
+            for i, fut in enumerate(as_completed(futures), start=1):
+                name, rc, dt = fut.result()
+                status = "done" if rc == 0 else f"FAILED (exit {rc}; see its .log)"
+                print(f"[{i}/{len(todo)}] {name} {status} in {dt:.0f}s", flush=True)
+                if rc != 0:
+                    failures.append(name)
+        except BaseException:  # Ctrl-C (or an error here): start nothing more, stop what runs
+            for fut in futures:
+                fut.cancel()
+            procs.stop(lambda line: print(line, flush=True))
+            raise
     path = write_report(out, threshold=threshold)
     print(f"report: {path}", flush=True)
     if failures:
