@@ -139,3 +139,52 @@ def test_an_unreachable_cluster_is_a_clear_error(tmp_path):
                "--backend", "ray", "--ray-address", f"127.0.0.1:{_free_port()}", *SMALL)
     assert r.returncode != 0
     assert "edison: error:" in r.stderr and "ray start --head" in r.stderr
+
+
+def test_ctrl_c_on_a_ray_sweep_stops_its_runs_and_brings_their_folders_back(cluster, tmp_path):
+    """Ctrl-C on a sweep whose runs are on the cluster: each running run is stopped once (it can
+    resume), its folder comes back here with the checkpoints it had, the waiting run never runs."""
+    from interrupt import processes_naming
+
+    from edison.core.checkpoint import list_checkpoints
+
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "edison.cli", "sweep", "--task", "tetris", "--methods", "edison", "--seeds", "3",
+           "--steps", "10000000", "--out", str(out), *SMALL, "--backend", "ray", "--ray-address", cluster]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.time() + 240
+        while True:  # the two runs the cluster's 2 CPUs hold have checkpoints in their scratch folders
+            folders = {Path(a) for pid in processes_naming("edison-run-") for a in _cmdline(pid) if "edison-run-" in a}
+            if sum(bool(list_checkpoints(f)) for f in folders) >= 2:
+                break
+            assert proc.poll() is None and time.time() < deadline, proc.communicate() if proc.poll() is not None else ""
+            time.sleep(0.5)
+        os.killpg(proc.pid, signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, (stdout, stderr)
+    assert "interrupted: stopping 3 runs on Ray" in stdout, stdout
+    assert stderr.strip().splitlines()[-1] == "edison: interrupted; run the same sweep command to continue it", stderr
+    back = [out / "runs" / "edison" / f"seed{seed}" for seed in range(3)]
+    trained = [r for r in back if list_checkpoints(r)]
+    assert len(trained) == 2, [sorted(p.name for p in r.iterdir()) if r.exists() else None for r in back]
+    for r in trained:
+        assert json.loads((r / "config.json").read_text())["steps"] == 10_000_000
+        assert not (r / "summary.json").exists()
+        log = (r.parent / f"{r.name}.log").read_text()
+        assert log.count("edison: interrupted; continue with `edison train --resume") == 1, log
+    deadline = time.time() + 30
+    while processes_naming("edison-run-") and time.time() < deadline:
+        time.sleep(0.5)
+    assert processes_naming("edison-run-") == [], "no run goes on training on the cluster"
+
+
+def _cmdline(pid: int) -> list[str]:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").split("\0")
+    except OSError:
+        return []

@@ -349,7 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     s.add_argument("--task-arg", action="append", default=[], metavar="KEY=VALUE")
     s.add_argument("--backend", default="local", choices=["local", "ray"],
-                   help="local: --jobs runs at a time on this machine; ray: every run a Ray task on the cluster")
+                   help="local: --jobs runs at a time on this machine; ray: every run a Ray actor on the cluster")
     s.add_argument("--ray-address", default=None, metavar="ADDRESS",
                    help="with --backend ray: a running cluster (host:port); default: start a local one")
     s.set_defaults(fn=cmd_sweep)

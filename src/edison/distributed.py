@@ -1,4 +1,4 @@
-"""The Ray backend: rollout workers as Ray actors, sweep runs as Ray tasks.
+"""The Ray backend: rollout workers as Ray actors, sweep runs as Ray actors too.
 
 Ray is an optional dependency (``pip install "edison[ray]"``); nothing else in edison imports it.
 
@@ -6,10 +6,11 @@ Ray is an optional dependency (``pip install "edison[ray]"``); nothing else in e
   snapshot is put in the object store once and every actor collects its shard from it (see
   ``edison.core.workers``: same seed and worker count, same run as the local backend). An actor
   that dies is replaced and its shard collected again.
-- :func:`run_remote` runs one ``edison train`` command as a Ray task in a scratch folder on
-  whichever node Ray picks and returns the run folder as a tar archive, which the sweep unpacks
-  into its own output folder. An unfinished run folder travels the other way, so a sweep
-  resumed on Ray continues its runs from their checkpoints.
+- :class:`RemoteRuns` runs each ``edison train`` command of a sweep as a Ray actor in a scratch
+  folder on whichever node Ray picks and returns the run folder as a tar archive, which the sweep
+  unpacks into its own output folder. An unfinished run folder travels the other way, so a sweep
+  resumed on Ray continues its runs from their checkpoints; a sweep stopped with Ctrl-C stops
+  its runs on the cluster and unpacks where each had come.
 """
 
 from __future__ import annotations
@@ -178,7 +179,7 @@ def ray_sampler(address: str | None = None) -> SamplerFactory:
     return factory
 
 
-# -- sweep runs as Ray tasks ----------------------------------------------------------------------
+# -- sweep runs as Ray actors ---------------------------------------------------------------------
 def pack(folder: Path) -> bytes:
     """A run folder as a gzipped tar archive (paths relative to the folder), without its lock
     file (which belongs to the machine where it was taken)."""
@@ -205,37 +206,86 @@ def unpack(data: bytes, folder: Path) -> None:
         tar.extractall(folder, filter="data")
 
 
-def _remote_run(argv: list[str], folder_archive: bytes | None) -> tuple[int, bytes, str]:
-    """Run ``edison train`` (argv after ``train``, with ``{RUN}`` for the run folder) in a scratch
-    folder; returns (exit code, the run folder packed, the command's output)."""
-    import subprocess
-    import sys
-    import tempfile
+class _RemoteRun:
+    """One ``edison train`` command on the cluster (a Ray actor with one CPU, two threads: one
+    runs the command, the other may stop it), in a scratch folder on whichever node Ray picks."""
 
-    with tempfile.TemporaryDirectory(prefix="edison-run-") as tmp:
-        run = Path(tmp) / "run"
-        if folder_archive is not None:
-            unpack(folder_archive, run)
-        cmd = [sys.executable, "-m", "edison.cli", "train"] + [a.replace("{RUN}", str(run)) for a in argv]
-        env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-        proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-        data = pack(run) if run.exists() else b""
-        return proc.returncode, data, proc.stdout.replace(str(run), "{RUN}")
+    def __init__(self):
+        import threading
+
+        self._lock = threading.Lock()
+        self._proc = None
+        self._stopped = False
+
+    def run(self, argv: list[str], folder_archive: bytes | None) -> tuple[int, bytes, str]:
+        """Run ``edison train`` (argv after ``train``, with ``{RUN}`` for the run folder) in a
+        scratch folder; returns (exit code, the run folder packed, the command's output)."""
+        import subprocess
+        import sys
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="edison-run-") as tmp:
+            run = Path(tmp) / "run"
+            if folder_archive is not None:
+                unpack(folder_archive, run)
+            cmd = [sys.executable, "-m", "edison.cli", "train"] + [a.replace("{RUN}", str(run)) for a in argv]
+            env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+            with self._lock:
+                if self._stopped:  # stopped before it started: the folder stays as it was
+                    return 130, b"", ""
+                self._proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                              env=env)
+            output, _ = self._proc.communicate()
+            data = pack(run) if run.exists() else b""
+            return self._proc.returncode, data, output.replace(str(run), "{RUN}")
+
+    def stop(self) -> None:
+        """Stop the command as a Ctrl-C would (``edison train`` takes a SIGTERM as one), or keep
+        it from starting."""
+        import signal
+
+        with self._lock:
+            self._stopped = True
+            if self._proc is not None and self._proc.poll() is None:
+                self._proc.send_signal(signal.SIGTERM)
 
 
-def remote_runner(address: str | None):
-    """A function ``run(argv, folder) -> (exit code, output)`` that runs ``edison train`` as a Ray
-    task (one CPU) and unpacks its run folder into ``folder``."""
-    ray = require_ray()
-    connect(address)
-    task = ray.remote(num_cpus=1, max_retries=2)(_remote_run)
+class RemoteRuns:
+    """A sweep's ``edison train`` runs on the cluster at ``address``: :meth:`submit` one, :meth:`wait`
+    for it (its run folder is unpacked here), :meth:`stop` them all. A run whose node dies is
+    started again from the folder it was submitted with (twice at most)."""
 
-    def submit(argv: list[str], folder: Path):
+    def __init__(self, address: str | None):
+        import threading
+
+        self.ray = require_ray()
+        connect(address)
+        self._actor = self.ray.remote(num_cpus=1, max_concurrency=2, max_restarts=2, max_task_retries=2)(_RemoteRun)
+        self._lock = threading.Lock()
+        self._running: dict[Any, Any] = {}  # the result ref of each run not collected yet: its actor
+        self._stopping = False
+
+    def submit(self, argv: list[str], folder: Path) -> Any:
+        """Start ``edison train argv`` on the cluster from ``folder`` (its contents travel along
+        where it holds an unfinished run); None once :meth:`stop` was called."""
         archive = pack(folder) if folder.exists() and any(folder.iterdir()) else None
-        return task.remote(argv, archive)
+        with self._lock:
+            if self._stopping:
+                return None
+            actor = self._actor.remote()
+            ref = actor.run.remote(argv, archive)
+            self._running[ref] = actor
+        return ref
 
-    def wait(ref, folder: Path) -> tuple[int, str]:
-        code, data, output = ray.get(ref)
+    def wait(self, ref: Any, folder: Path) -> tuple[int, str]:
+        """The run's exit code and output, once it ends; its run folder replaces ``folder``."""
+        try:
+            code, data, output = self.ray.get(ref)
+        finally:
+            with self._lock:
+                actor = self._running.pop(ref, None)
+            if actor is not None:
+                self.ray.kill(actor)
         if data:
             tmp = folder.with_name(folder.name + ".incoming")
             shutil.rmtree(tmp, ignore_errors=True)
@@ -244,4 +294,14 @@ def remote_runner(address: str | None):
             tmp.rename(folder)
         return code, output.replace("{RUN}", str(folder))
 
-    return submit, wait
+    def stop(self, log=print) -> None:
+        """Submit no more runs and stop the running ones (each once, as a Ctrl-C would); their
+        :meth:`wait` then returns with the folder each had reached."""
+        with self._lock:
+            self._stopping = True
+            actors = list(self._running.values())
+        if actors:
+            log(f"interrupted: stopping {len(actors)} run{'s' if len(actors) > 1 else ''} on Ray "
+                "(the same command resumes)")
+        for actor in actors:
+            actor.stop.remote()

@@ -65,7 +65,7 @@ def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path,
               threshold: float | None = None,
               backend: str = "local", ray_address: str | None = None) -> Path:
     """Run every (method, seed) pair not finished yet, then write the report. ``backend="local"``
-    runs ``jobs`` runs at a time as processes here; ``"ray"`` submits every run as a Ray task to
+    runs ``jobs`` runs at a time as processes here; ``"ray"`` submits every run as a Ray actor to
     the cluster (which schedules them on its CPUs) and unpacks each run folder here when it ends."""
     from edison.config import resolve
     from edison.core.task import make_task
@@ -118,9 +118,9 @@ def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, 
     todo = [(r, run_folder(out, r[0], r[3])) for r in runs]
     todo = [(r, f) for r, f in todo if not (f / "summary.json").is_file()]
     if backend == "ray":
-        from edison.distributed import remote_runner
+        from edison.distributed import RemoteRuns
 
-        submit, wait = remote_runner(ray_address)
+        remote = RemoteRuns(ray_address)
         jobs = max(len(todo), 1)  # all submitted; the cluster runs as many at once as it has CPUs
         where = "on Ray"
     else:
@@ -137,7 +137,10 @@ def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, 
         log_path = folder.parent / f"seed{seed}.log"
         if backend == "ray":
             args = _train_args(task, name, p, seed, steps, folder, "{RUN}", list(overrides), list(task_args))
-            rc, output = wait(submit(args, folder), folder)
+            ref = remote.submit(args, folder)
+            if ref is None:  # the sweep was interrupted before this run started
+                return f"{label}/seed{seed}", None, 0.0
+            rc, output = remote.wait(ref, folder)
             with open(log_path, "a") as log:
                 log.write(output)
         else:
@@ -163,7 +166,7 @@ def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, 
         except BaseException:  # Ctrl-C (or an error here): start nothing more, stop what runs
             for fut in futures:
                 fut.cancel()
-            procs.stop(lambda line: print(line, flush=True))
+            (remote if backend == "ray" else procs).stop(lambda line: print(line, flush=True))
             raise
     path = write_report(out, threshold=threshold)
     print(f"report: {path}", flush=True)
