@@ -42,8 +42,10 @@ class TrainProcesses:
         with self._lock:
             if self._stopping:
                 return None
-            proc = subprocess.Popen([self.python, "-m", "edison.cli", "train", *args], stdout=log,
-                                    stderr=subprocess.STDOUT, env=env, process_group=0)
+            # Outside the terminal's foreground group a read from the terminal would stop the run
+            # (SIGTTIN): its stdin is /dev/null.
+            proc = subprocess.Popen([self.python, "-m", "edison.cli", "train", *args], stdin=subprocess.DEVNULL,
+                                    stdout=log, stderr=subprocess.STDOUT, env=env, process_group=0)
             self._procs.add(proc)
         if cores is not None:  # before the run has imported anything, let alone sized itself
             try:
