@@ -149,6 +149,10 @@ def test_sweep_bad_methods_exit_2(tmp_path, capsys):
                  "--out", str(tmp_path / "s")]) == 2
     assert "p must be in [0, 1]" in err(capsys)
     assert not (tmp_path / "s").exists()
+    assert main(["sweep", "--task", "tetris", "--methods", "edison", "--seeds", "1", "--out", str(tmp_path / "s"),
+                 "--progress-every", "0"]) == 2
+    assert "progress_every must be > 0 seconds (got 0.0)" in err(capsys)
+    assert not (tmp_path / "s").exists()
 
 
 def test_sweep_runs_every_pair_reports_and_continues(tmp_path):
@@ -158,8 +162,17 @@ def test_sweep_runs_every_pair_reports_and_continues(tmp_path):
     for a in TINY[2:]:
         if a != "--quiet":
             args.append(a)
-    r = subprocess.run([sys.executable, "-m", "edison.cli", *args], capture_output=True, text=True, timeout=600)
+    r = subprocess.run([sys.executable, "-m", "edison.cli", *args, "--progress-every", "0.2"], capture_output=True,
+                       text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
+    # While runs train, the sweep says how far each is (its own metrics.csv) and what is left.
+    progress = [line for line in r.stdout.splitlines() if line.startswith("progress: ")]
+    assert progress, r.stdout
+    for line in progress:
+        shown = dict(part.rsplit(" ", 1) for part in line[len("progress: "):].split("; ")[0].split(", "))
+        assert set(shown) <= {f"{m}/seed{s}" for m in ("edison", "transform2act") for s in (0, 1)}, line
+        assert all(int(v.split("/")[0].replace(",", "")) <= 1000 and v.endswith("/1,000") for v in shown.values())
+        assert " env steps to go, " in line
     for label in ("edison", "transform2act"):
         for s in (0, 1):
             summary = json.loads((out / "runs" / label / f"seed{s}" / "summary.json").read_text())

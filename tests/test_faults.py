@@ -19,6 +19,7 @@ import pytest
 
 from edison.core.checkpoint import list_checkpoints, load_checkpoint
 from edison.core.trainer import TIMING_COLUMNS
+from interrupt import processes_naming
 from killing_writer import command as killed_while_writing
 
 SMALL = ["--set", "batch_size=1000", "--set", "minibatch=250", "--set", "epochs=2", "--set", "hidden=[32,32]",
@@ -147,8 +148,14 @@ def test_a_killed_sweep_resumes_only_its_unfinished_runs(tmp_path):
             assert time.time() < deadline and proc.poll() is None, "the sweep did not get going"
             time.sleep(0.05)
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its running training, at once
+        os.killpg(proc.pid, signal.SIGKILL)  # the sweep, at once
         proc.wait()
+    # Its running run (in a process group of its own) gets a SIGTERM from the kernel and stops.
+    deadline = time.time() + 60
+    while processes_naming(str(second)):
+        assert time.time() < deadline, "the killed sweep's run trains on"
+        time.sleep(0.1)
+    assert "edison: interrupted; continue with" in (second.parent / "seed0.log").read_text()
     assert not (second / "summary.json").is_file()
     done_at = (first / "summary.json").stat().st_mtime_ns
     r = subprocess.run(cmd, capture_output=True, text=True)

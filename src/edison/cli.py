@@ -82,7 +82,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     from edison import training
     from edison.config import apply_overrides, resolve
     from edison.core.runfolder import claim
+    from edison.launch import follow_parent
 
+    follow_parent()  # a run of a sweep stops when the sweep dies
     _tasks()
     if args.resume:
         given = [flag for flag, value in (("--task", args.task), ("--out", args.out), ("--method", args.method),
@@ -233,7 +235,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     run_sweep(task=args.task, methods=args.methods, seeds=args.seeds, steps=args.steps, out=Path(args.out),
               jobs=args.jobs, overrides=args.set, task_args=[_kv(a) for a in args.task_arg],
               overwrite=args.overwrite, threshold=args.threshold,
-              backend=args.backend, ray_address=args.ray_address)
+              backend=args.backend, ray_address=args.ray_address, progress_every=args.progress_every)
     return 0
 
 
@@ -352,6 +354,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="local: --jobs runs at a time on this machine; ray: every run a Ray actor on the cluster")
     s.add_argument("--ray-address", default=None, metavar="ADDRESS",
                    help="with --backend ray: a running cluster (host:port); default: start a local one")
+    s.add_argument("--progress-every", type=float, default=600.0, metavar="SECONDS",
+                   help="seconds between progress lines while local runs train (default 600)")
     s.set_defaults(fn=cmd_sweep)
 
     x = sub.add_parser("export", help="write a robot run's best design as a standalone MJCF file")

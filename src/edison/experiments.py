@@ -48,9 +48,9 @@ import numpy as np
 from edison.config import OLDER_RUNS, Config, cpu_affinity, parse_value, with_older_runs
 from edison.core import interrupt
 from edison.core.checks import check_int
-from edison.core.runlog import format_duration
 from edison.core.meta import parse_method
-from edison.launch import TrainProcesses
+from edison import launch
+from edison.launch import RunRef, TrainProcesses, steps_done
 
 __all__ = [
     "Arm",
@@ -310,34 +310,16 @@ def _shared_run(cell: Cell, shared: Sequence[tuple[Experiment, Path]]) -> Path |
     return None
 
 
-def steps_done(folder: Path) -> int:
-    """The env steps a run folder's ``metrics.csv`` has reached (0 before its first iteration)."""
-    from edison.report.plots import read_metrics
-
-    try:
-        steps = read_metrics(folder).get("env_steps", np.zeros(0))
-    except OSError:  # being replaced
-        return 0
-    steps = steps[np.isfinite(steps)]
-    return int(steps[-1]) if steps.size else 0
-
-
 def progress_line(running: dict[Cell, tuple[float, int]], scratch: Path, waiting: Sequence[Cell],
                   now: float) -> str:
-    """One line on a grid at work: each running cell's env steps against its budget, the env steps
-    left to the grid (``waiting``: its cells not started yet) and the time they take at the running
-    cells' rates since they started (``running``: cell -> (start time, its env steps then)). Each
-    run's steps are what its ``metrics.csv`` says, so the line reads the runs' folders only."""
-    parts, rate = [], 0.0
-    left = sum(c.steps - min(steps_done(c.scratch_dir(scratch)), c.steps) for c in waiting)  # resumed ones
-    for cell, (t0, steps0) in running.items():
-        steps = min(steps_done(cell.scratch_dir(scratch)), cell.steps)
-        parts.append(f"{cell.key} {steps:,}/{cell.steps:,}")
-        left += cell.steps - steps
-        if now > t0 and steps > steps0:
-            rate += (steps - steps0) / (now - t0)
-    when = f"about {format_duration(left / rate)} at the current rate" if rate > 0 else "time left not known yet"
-    return f"progress: {', '.join(parts)}; {left:,} env steps to go, {when}"
+    """One line on a grid at work (:func:`edison.launch.progress_line`): each running cell's env
+    steps against its budget, the env steps left to the grid (``waiting``: its cells not started
+    yet) and the time they take at the running cells' rates since they started (``running``:
+    cell -> (start time, its env steps then))."""
+    def ref(c: Cell) -> RunRef:
+        return RunRef(c.key, c.scratch_dir(scratch), c.steps)
+
+    return launch.progress_line({ref(c): start for c, start in running.items()}, [ref(c) for c in waiting], now)
 
 
 def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2, commit: bool = False,

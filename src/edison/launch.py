@@ -6,7 +6,9 @@ that started it alone. That command cancels the runs not started yet and calls
 a Ctrl-C (it stops and can resume from its last checkpoint) even where a shell started the
 command in the background with SIGINT ignored, and the command waits for them. Without this the
 Ctrl-C reached the runs directly, the command took their exit as a failed run and started the
-next waiting one.
+next waiting one. A command killed outright (SIGKILL, the out-of-memory killer) cannot pass
+anything on: on Linux each run asks the kernel for a SIGTERM when the command dies
+(:func:`follow_parent`), so no run trains on unseen.
 """
 
 from __future__ import annotations
@@ -16,9 +18,17 @@ import signal
 import subprocess
 import sys
 import threading
-from typing import IO, Callable, Sequence
+from pathlib import Path
+from typing import IO, Callable, NamedTuple, Sequence
 
-__all__ = ["TrainProcesses"]
+import numpy as np
+
+from edison.core.runlog import format_duration
+
+__all__ = ["RunRef", "TrainProcesses", "follow_parent", "progress_line", "steps_done"]
+
+#: set by :class:`TrainProcesses` in a run's environment: the pid of the command that started it
+PARENT_ENV = "EDISON_STOPS_WITH"
 
 
 class TrainProcesses:
@@ -38,14 +48,16 @@ class TrainProcesses:
     def start(self, args: Sequence[str], log: IO, env: dict[str, str],
               cores: tuple[int, ...] | None = None) -> subprocess.Popen | None:
         """Start ``edison train args`` (output to the open file ``log``) on ``cores`` (None: any);
-        None once the command is stopping."""
+        None once the command is stopping. The calling thread must outlive the run (as one that
+        then calls :meth:`wait` does): Linux's parent-death signal follows the thread."""
         with self._lock:
             if self._stopping:
                 return None
             # Outside the terminal's foreground group a read from the terminal would stop the run
             # (SIGTTIN): its stdin is /dev/null.
             proc = subprocess.Popen([self.python, "-m", "edison.cli", "train", *args], stdin=subprocess.DEVNULL,
-                                    stdout=log, stderr=subprocess.STDOUT, env=env, process_group=0)
+                                    stdout=log, stderr=subprocess.STDOUT, env={**env, PARENT_ENV: str(os.getpid())},
+                                    process_group=0)
             self._procs.add(proc)
         if cores is not None:  # before the run has imported anything, let alone sized itself
             try:
@@ -87,3 +99,60 @@ class TrainProcesses:
             for p in live:
                 p.wait()
             raise
+
+
+def follow_parent() -> None:
+    """In a run :class:`TrainProcesses` started (``edison train`` calls this first): have the kernel
+    send it a SIGTERM, which it takes as a Ctrl-C, when the command that started it dies, and
+    send one at once if that command is gone already. Linux only; elsewhere, and in a run started
+    any other way, nothing."""
+    parent = os.environ.pop(PARENT_ENV, None)  # not for the run's own worker processes
+    if parent is None or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    PR_SET_PDEATHSIG = 1
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    except (OSError, AttributeError):  # no prctl here: the run goes on without
+        return
+    if str(os.getppid()) != parent:  # the command died before the request was made
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+class RunRef(NamedTuple):
+    """A run a command trains: its name in progress lines, its folder and its env-step budget."""
+
+    key: str
+    folder: Path
+    steps: int
+
+
+def steps_done(folder: Path) -> int:
+    """The env steps a run folder's ``metrics.csv`` has reached (0 before its first iteration)."""
+    from edison.report.plots import read_metrics
+
+    try:
+        steps = read_metrics(folder).get("env_steps", np.zeros(0))
+    except OSError:  # being replaced
+        return 0
+    steps = steps[np.isfinite(steps)]
+    return int(steps[-1]) if steps.size else 0
+
+
+def progress_line(running: dict[RunRef, tuple[float, int]], waiting: Sequence[RunRef], now: float) -> str:
+    """One line on a sweep or grid at work: each running run's env steps against its budget, the
+    env steps left (``waiting``: the runs not started yet, some perhaps part-trained) and the time
+    they take at the running runs' rates since they started (``running``: run -> (start time, its
+    env steps then)). Each run's steps are what its ``metrics.csv`` says, so the line reads the
+    runs' folders only."""
+    parts, rate = [], 0.0
+    left = sum(r.steps - min(steps_done(r.folder), r.steps) for r in waiting)
+    for r, (t0, steps0) in running.items():
+        steps = min(steps_done(r.folder), r.steps)
+        parts.append(f"{r.key} {steps:,}/{r.steps:,}")
+        left += r.steps - steps
+        if now > t0 and steps > steps0:
+            rate += (steps - steps0) / (now - t0)
+    when = f"about {format_duration(left / rate)} at the current rate" if rate > 0 else "time left not known yet"
+    return f"progress: {', '.join(parts)}; {left:,} env steps to go, {when}"

@@ -10,7 +10,8 @@ from __future__ import annotations
 import json
 import os
 import time
-from concurrent.futures import ThreadPoolExecutor, as_completed
+import threading
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +20,7 @@ from edison.core.checkpoint import atomic_write_json, list_checkpoints
 from edison.core.checks import check_int
 from edison.core.meta import parse_method
 from edison.core.runfolder import check_path, claim, is_fresh, lock_folder, write_marker
-from edison.launch import TrainProcesses
+from edison.launch import RunRef, TrainProcesses, progress_line, steps_done
 
 
 def run_folder(out: Path, label: str, seed: int) -> Path:
@@ -63,24 +64,30 @@ def _train_args(task: str, name: str, p: float | None, seed: int, steps: int | N
 def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path, jobs: int | None = None,
               overrides: list[str] = (), task_args: list[tuple[str, Any]] = (), overwrite: bool = False,
               threshold: float | None = None,
-              backend: str = "local", ray_address: str | None = None) -> Path:
+              backend: str = "local", ray_address: str | None = None, progress_every: float = 600.0) -> Path:
     """Run every (method, seed) pair not finished yet, then write the report. ``backend="local"``
-    runs ``jobs`` runs at a time as processes here; ``"ray"`` submits every run as a Ray actor to
-    the cluster (which schedules them on its CPUs) and unpacks each run folder here when it ends."""
+    runs ``jobs`` runs at a time as processes here, and every ``progress_every`` seconds without a
+    run finishing prints how far the running runs are and the time left
+    (:func:`edison.launch.progress_line`); ``"ray"`` submits every run as a Ray actor to the
+    cluster (which schedules them on its CPUs) and unpacks each run folder here when it ends."""
     from edison.config import resolve
     from edison.core.task import make_task
     from edison.core.workers import WorkerError
 
     out = Path(out)
     check_path(out)
+    if not progress_every > 0:
+        raise ValueError(f"progress_every must be > 0 seconds (got {progress_every})")
     runs = plan(methods, seeds)
+    budgets = {}  # each run's env steps, for the progress lines
     # Fail fast, before the folder is touched, on a bad task, task argument, --set value or backend.
     built = make_task(task, **dict(task_args))
-    for _, name, p, seed in runs:
+    for label, name, p, seed in runs:
         user = {"task": task, "method": name, "p": p, "seed": seed, "task_args": dict(task_args)}
         if steps is not None:
             user["steps"] = steps
         cfg = resolve(getattr(built, "train_defaults", {}), user, list(overrides))
+        budgets[run_folder(out, label, seed)] = cfg.steps
         if cfg.task_args != dict(task_args):
             make_task(task, **cfg.task_args)
     if backend not in ("local", "ray"):
@@ -108,11 +115,13 @@ def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path,
         if is_fresh(out):
             write_marker(out, "sweep")
         atomic_write_json(spec_path, spec)
-        return _run(task, runs, steps, out, jobs, overrides, task_args, threshold, backend, ray_address)
+        return _run(task, runs, steps, out, jobs, overrides, task_args, threshold, backend, ray_address,
+                    budgets, progress_every)
 
 
 def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, overrides, task_args,
-         threshold: float | None, backend: str, ray_address: str | None) -> Path:
+         threshold: float | None, backend: str, ray_address: str | None, budgets: dict[Path, int],
+         progress_every: float) -> Path:
     from edison.report import write_report
 
     todo = [(r, run_folder(out, r[0], r[3])) for r in runs]
@@ -130,8 +139,9 @@ def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, 
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     failures = []
 
-    def one(r, folder: Path) -> tuple[str, int, float]:
+    def one(r, run: RunRef) -> tuple[str, int | None, float]:
         label, name, p, seed = r
+        folder = run.folder
         folder.parent.mkdir(parents=True, exist_ok=True)
         t0 = time.time()
         log_path = folder.parent / f"seed{seed}.log"
@@ -139,32 +149,53 @@ def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, 
             args = _train_args(task, name, p, seed, steps, folder, "{RUN}", list(overrides), list(task_args))
             ref = remote.submit(args, folder)
             if ref is None:  # the sweep was interrupted before this run started
-                return f"{label}/seed{seed}", None, 0.0
+                return run.key, None, 0.0
             rc, output = remote.wait(ref, folder)
             with open(log_path, "a") as log:
                 log.write(output)
         else:
             args = _train_args(task, name, p, seed, steps, folder, str(folder), list(overrides), list(task_args))
             with open(log_path, "a") as log:
+                start = (time.time(), steps_done(folder))
                 proc = procs.start(args, log, env)
                 if proc is None:  # the sweep was interrupted before this run started
-                    return f"{label}/seed{seed}", None, 0.0
-                rc = procs.wait(proc)
-        return f"{label}/seed{seed}", rc, time.time() - t0
+                    return run.key, None, 0.0
+                with lock:
+                    running[run] = start
+                try:
+                    rc = procs.wait(proc)
+                finally:
+                    with lock:
+                        running.pop(run, None)
+        return run.key, rc, time.time() - t0
 
     procs = TrainProcesses()
+    running: dict[RunRef, tuple[float, int]] = {}  # the local runs training now: start time, env steps then
+    lock = threading.Lock()
     # A SIGTERM (`kill`) stops the sweep as a Ctrl-C does, where nothing else handles it.
     with interrupt.remembered(), ThreadPoolExecutor(max_workers=jobs) as pool:
-        futures = [pool.submit(one, r, f) for r, f in todo]
+        refs = [(r, RunRef(f"{r[0]}/seed{r[3]}", f, budgets[f])) for r, f in todo]
+        ref_of = {pool.submit(one, r, ref): ref for r, ref in refs}
+        pending, finished = set(ref_of), 0
         try:
-            for i, fut in enumerate(as_completed(futures), start=1):
-                name, rc, dt = fut.result()
-                status = "done" if rc == 0 else f"FAILED (exit {rc}; see its .log)"
-                print(f"[{i}/{len(todo)}] {name} {status} in {dt:.0f}s", flush=True)
-                if rc != 0:
-                    failures.append(name)
+            while pending:
+                done, pending = wait(pending, timeout=progress_every, return_when=FIRST_COMPLETED)
+                if not done:
+                    with lock:
+                        now_running = dict(running)
+                    if now_running:
+                        waiting = [ref_of[f] for f in pending if not f.running()]  # not started yet
+                        print(progress_line(now_running, waiting, time.time()), flush=True)
+                    continue
+                for fut in done:
+                    name, rc, dt = fut.result()
+                    finished += 1
+                    status = "done" if rc == 0 else f"FAILED (exit {rc}; see its .log)"
+                    print(f"[{finished}/{len(todo)}] {name} {status} in {dt:.0f}s", flush=True)
+                    if rc != 0:
+                        failures.append(name)
         except BaseException:  # Ctrl-C (or an error here): start nothing more, stop what runs
-            for fut in futures:
+            for fut in ref_of:
                 fut.cancel()
             (remote if backend == "ray" else procs).stop(lambda line: print(line, flush=True))
             raise
