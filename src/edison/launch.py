@@ -40,11 +40,6 @@ class TrainProcesses:
         self._procs: set[subprocess.Popen] = set()
         self._stopping = False
 
-    @property
-    def stopping(self) -> bool:
-        """Whether :meth:`stop` was called: no run starts after it."""
-        return self._stopping
-
     def start(self, args: Sequence[str], log: IO, env: dict[str, str],
               cores: tuple[int, ...] | None = None) -> subprocess.Popen | None:
         """Start ``edison train args`` (output to the open file ``log``) on ``cores`` (None: any);
@@ -55,9 +50,10 @@ class TrainProcesses:
                 return None
             # Outside the terminal's foreground group a read from the terminal would stop the run
             # (SIGTTIN): its stdin is /dev/null.
+            group = {"process_group": 0} if os.name == "posix" else {}  # a group of its own
             proc = subprocess.Popen([self.python, "-m", "edison.cli", "train", *args], stdin=subprocess.DEVNULL,
                                     stdout=log, stderr=subprocess.STDOUT, env={**env, PARENT_ENV: str(os.getpid())},
-                                    process_group=0)
+                                    **group)
             self._procs.add(proc)
         if cores is not None:  # before the run has imported anything, let alone sized itself
             try:
