@@ -188,3 +188,27 @@ def _cmdline(pid: int) -> list[str]:
         return Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").split("\0")
     except OSError:
         return []
+
+
+def test_sigterm_stops_a_run_with_ray_workers_as_ctrl_c_does(cluster, tmp_path):
+    """ray.init makes SIGTERM exit the driver at once; a run keeps its own handling (stop as on
+    a Ctrl-C, with the message saying how to continue)."""
+    from edison.core.checkpoint import list_checkpoints
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "edison.cli", "train", "--task", "tetris", "--steps", "10000000", "--workers", "2",
+           "--quiet", "--out", str(out), *SMALL, "--backend", "ray", "--ray-address", cluster]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.time() + 240
+        while not list_checkpoints(out):
+            assert proc.poll() is None and time.time() < deadline, proc.communicate() if proc.poll() is not None else ""
+            time.sleep(0.5)
+        os.kill(proc.pid, signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == f"edison: interrupted; continue with `edison train --resume {out}`", err

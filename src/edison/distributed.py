@@ -19,8 +19,10 @@ import io
 import logging
 import os
 import shutil
+import signal
 import socket
 import tarfile
+import threading
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -63,12 +65,18 @@ def connect(address: str | None, num_cpus: int | None = None) -> bool:
         if num_cpus is not None:
             kwargs["num_cpus"] = num_cpus
     # Workers import edison from the same installation as the driver: no runtime_env upload.
+    # ray.init makes SIGTERM exit the process; where a handler was set before (a run's, which
+    # stops it as a Ctrl-C does), it is kept.
+    term = signal.getsignal(signal.SIGTERM) if threading.current_thread() is threading.main_thread() else None
     try:
         ray.init(**kwargs)
     except (ConnectionError, RuntimeError, ValueError) as e:
         where = address or "a new local cluster"
         raise WorkerError(f"cannot connect to the Ray cluster at {where}: {e}. Start one with "
                           "`ray start --head` and pass its address (host:port) with --ray-address") from None
+    finally:
+        if callable(term):
+            signal.signal(signal.SIGTERM, term)
     return True
 
 

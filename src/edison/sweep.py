@@ -127,9 +127,6 @@ def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, 
     todo = [(r, run_folder(out, r[0], r[3])) for r in runs]
     todo = [(r, f) for r, f in todo if not (f / "summary.json").is_file()]
     if backend == "ray":
-        from edison.distributed import RemoteRuns
-
-        remote = RemoteRuns(ray_address)
         jobs = max(len(todo), 1)  # all submitted; the cluster runs as many at once as it has CPUs
         where = "on Ray"
     else:
@@ -174,6 +171,10 @@ def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, 
     lock = threading.Lock()
     # A SIGTERM (`kill`) stops the sweep as a Ctrl-C does, where nothing else handles it.
     with interrupt.remembered(), ThreadPoolExecutor(max_workers=jobs) as pool:
+        if backend == "ray":  # connected inside: a SIGTERM stops the sweep, not Ray's exit
+            from edison.distributed import RemoteRuns
+
+            remote = RemoteRuns(ray_address)
         refs = [(r, RunRef(f"{r[0]}/seed{r[3]}", f, budgets[f])) for r, f in todo]
         ref_of = {pool.submit(one, r, ref): ref for r, ref in refs}
         pending, finished = set(ref_of), 0
