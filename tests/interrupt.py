@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 
 def processes_naming(text: str) -> list[int]:
@@ -16,6 +20,38 @@ def processes_naming(text: str) -> list[int]:
         except OSError:
             continue
     return out
+
+
+def signalled(cmd: list[str], ready: Callable[[], bool], send: Callable[[subprocess.Popen], None], *,
+              settle: float = 0.0, timeout: float = 240, leftovers: str | None = None,
+              **popen: Any) -> tuple[int, str, str]:
+    """Start ``cmd`` in a session of its own, wait (at most ``timeout`` s) until ``ready()`` holds
+    while it runs, ``settle`` seconds more, then ``send(proc)`` (a signal); returns its exit code,
+    stdout and stderr once it ends. Whatever is left going after is killed: its process group and
+    (``leftovers``) the processes whose command line names that string, which fail the call when
+    the command has ended by itself: nothing it started may outlive it."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            **popen)
+    try:
+        deadline = time.time() + timeout
+        while not ready():
+            if proc.poll() is not None:
+                out, err = proc.communicate()
+                raise AssertionError(f"ended (exit {proc.returncode}) before it was ready:\n{out}{err}")
+            assert time.time() < deadline, f"not ready after {timeout} s"
+            time.sleep(0.2)
+        time.sleep(settle)
+        send(proc)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        left = processes_naming(leftovers) if leftovers else []
+        for pid in left:
+            os.kill(pid, signal.SIGKILL)
+    assert not left, f"processes naming {leftovers} outlived the command: {left}"
+    return proc.returncode, out, err
 
 
 class _Stopped(Exception):

@@ -21,6 +21,7 @@ import torch
 from edison.cli import main
 from edison.core.checkpoint import list_checkpoints
 from edison.core.trainer import TIMING_COLUMNS
+from interrupt import signalled
 
 TINY = ["--set", "batch_size=500", "--set", "minibatch=250", "--set", "epochs=1", "--set", "hidden=[16,16]",
         "--set", "eval_episodes=1", "--set", "top_k=2", "--set", "num_envs=4", "--set", "checkpoint_every=1",
@@ -149,23 +150,12 @@ def test_ctrl_c_with_workers_is_one_message_naming_the_folder(tmp_path):
     # A terminal's Ctrl-C reaches the whole process group: the driver and its workers.
     # ... with SIGINT's default disposition, as under a terminal: a shell starts background jobs
     # with SIGINT ignored, which the run (rightly) keeps, and would then never see the Ctrl-C.
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONPATH=SRC), start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    try:
-        deadline = time.time() + 120
-        while not list_checkpoints(out):  # the workers are collecting
-            assert proc.poll() is None and time.time() < deadline, proc.stderr.read() if proc.poll() else ""
-            time.sleep(0.2)
-        time.sleep(1.0)
-        os.killpg(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    rc, _, err = signalled(cmd, lambda: bool(list_checkpoints(out)),  # the workers are collecting
+                           lambda proc: os.killpg(proc.pid, signal.SIGINT), settle=1.0,
+                           env=dict(os.environ, PYTHONPATH=SRC),
+                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     time.sleep(0.5)  # worker processes, if any outlived the driver, have written what they would
-    assert proc.returncode == 130, err
+    assert rc == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     assert err.strip().splitlines() == [f"edison: interrupted; continue with `edison train --resume {out}`"], err
 
@@ -176,22 +166,12 @@ def test_sigterm_stops_a_run_with_workers_as_ctrl_c_does(tmp_path):
     out = tmp_path / "terminated"
     cmd = [sys.executable, "-m", "edison.cli", "train", "--task", "tetris", "--workers", "2", "--steps", "10000000",
            "--out", str(out), *TINY]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONPATH=SRC), start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
-    try:
-        deadline = time.time() + 120
-        while not list_checkpoints(out):
-            assert proc.poll() is None and time.time() < deadline, proc.stderr.read() if proc.poll() else ""
-            time.sleep(0.2)
-        time.sleep(1.0)
-        os.kill(proc.pid, signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 130, err
+    driver = []
+    rc, _, err = signalled(cmd, lambda: bool(list_checkpoints(out)),
+                           lambda proc: (driver.append(proc.pid), os.kill(proc.pid, signal.SIGTERM)), settle=1.0,
+                           env=dict(os.environ, PYTHONPATH=SRC),
+                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    assert rc == 130, err
     assert err.strip().splitlines() == [f"edison: interrupted; continue with `edison train --resume {out}`"], err
     from edison.core.runfolder import lock_folder
 
@@ -199,7 +179,7 @@ def test_sigterm_stops_a_run_with_workers_as_ctrl_c_does(tmp_path):
     with pytest.raises(ProcessLookupError):  # the workers (in the run's process group) are gone
         deadline = time.time() + 10
         while time.time() < deadline:
-            os.killpg(proc.pid, 0)
+            os.killpg(driver[0], 0)
             time.sleep(0.2)
 
 
@@ -208,33 +188,19 @@ def test_kill_stops_a_sweep_in_the_background_its_runs_once_each_and_starts_no_m
     """``kill`` on a sweep started in the background (SIGINT ignored, as a shell does): the sweep
     stops its running runs (each once, resumable), starts none of the waiting ones, and says how
     to continue."""
-    from interrupt import processes_naming
-
     from edison.sweep import run_folder
 
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "edison.cli", "sweep", "--task", "tetris", "--methods", "edison", "--seeds", "3",
            "--jobs", "2", "--steps", "10000000", "--out", str(out), *TINY[:-1]]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONPATH=SRC), start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     runs = [run_folder(out, "edison", seed) for seed in range(3)]
-    try:
-        deadline = time.time() + 240
-        while not all(list_checkpoints(r) for r in runs[:2]):
-            assert proc.poll() is None and time.time() < deadline, proc.communicate() if proc.poll() else ""
-            time.sleep(0.5)
-        os.kill(proc.pid, signal.SIGTERM)
-        stdout, stderr = proc.communicate(timeout=120)
-    finally:
-        for pid in processes_naming(str(out)):
-            os.kill(pid, signal.SIGKILL)
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 130, (stdout, stderr)
+    rc, stdout, stderr = signalled(cmd, lambda: all(list_checkpoints(r) for r in runs[:2]),  # no run outlives it
+                                   lambda proc: os.kill(proc.pid, signal.SIGTERM), leftovers=str(out),
+                                   env=dict(os.environ, PYTHONPATH=SRC),
+                                   preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    assert rc == 130, (stdout, stderr)
     assert "interrupted: stopping 2 running runs" in stdout, stdout
     assert stderr.strip().splitlines()[-1] == "edison: interrupted; run the same sweep command to continue it", stderr
-    assert processes_naming(str(out)) == [], "no run goes on training after the sweep stopped"
     assert not runs[2].exists(), "the waiting run never started"
     for r in runs[:2]:
         log = (r.parent / f"{r.name}.log").read_text()

@@ -283,38 +283,26 @@ def test_ctrl_c_stops_the_grids_running_runs_once_each_and_starts_no_more(tmp_pa
     """A Ctrl-C at the terminal (SIGINT to the runner's process group) interrupts each running run
     once (it stops, resumable from its last checkpoint) and starts none of the runs still waiting."""
     import signal
-    import subprocess
     import sys
-    import time
 
-    from interrupt import processes_naming
+    from interrupt import signalled
 
     from edison.core.checkpoint import list_checkpoints
 
     results, scratch = tmp_path / "results", tmp_path / "scratch"
     arm = Arm("edison", "edison", ("batch_size=256", "num_envs=4", "eval_every=1000", "checkpoint_every=1"))
     cells = [Cell("tetris", arm, seed, 10**7) for seed in range(3)]
-    runner = subprocess.Popen([sys.executable, "-c", _GRID_SCRIPT, str(results), str(scratch)],
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    try:
-        deadline = time.time() + 240
-        while not all(list_checkpoints(c.scratch_dir(scratch)) for c in cells[:2]):
-            assert runner.poll() is None and time.time() < deadline, runner.stdout.read() if runner.poll() else ""
-            time.sleep(0.5)
-        os.killpg(runner.pid, signal.SIGINT)  # what the terminal sends: the runs are in groups of their own
-        out, _ = runner.communicate(timeout=120)
-        assert runner.returncode == 130, out
-        assert "interrupted: stopping 2 running runs" in out and out.rstrip().endswith("grid interrupted"), out
-        assert processes_naming(str(scratch)) == [], "no run goes on training after the grid stopped"
-        assert not cells[2].scratch_dir(scratch).exists(), "the waiting run never started"
-        for c in cells[:2]:
-            folder = c.scratch_dir(scratch)
-            log = (folder.parent / f"seed{c.seed}.log").read_text()
-            assert log.count("edison: interrupted; continue with `edison train --resume") == 1, log
-            assert c.train_args(folder)[0] == "--resume" and list_checkpoints(folder)
-            assert not (folder / "summary.json").exists() and not c.result_dir(results).exists()
-    finally:
-        for pid in processes_naming(str(scratch)):
-            os.kill(pid, signal.SIGKILL)
-        if runner.poll() is None:
-            runner.kill()
+    rc, out, err = signalled([sys.executable, "-c", _GRID_SCRIPT, str(results), str(scratch)],
+                             lambda: all(list_checkpoints(c.scratch_dir(scratch)) for c in cells[:2]),
+                             # what the terminal sends: the runs are in groups of their own
+                             lambda runner: os.killpg(runner.pid, signal.SIGINT),
+                             leftovers=str(scratch))  # no run goes on training after the grid stopped
+    assert rc == 130, out + err
+    assert "interrupted: stopping 2 running runs" in out and out.rstrip().endswith("grid interrupted"), out
+    assert not cells[2].scratch_dir(scratch).exists(), "the waiting run never started"
+    for c in cells[:2]:
+        folder = c.scratch_dir(scratch)
+        log = (folder.parent / f"seed{c.seed}.log").read_text()
+        assert log.count("edison: interrupted; continue with `edison train --resume") == 1, log
+        assert c.train_args(folder)[0] == "--resume" and list_checkpoints(folder)
+        assert not (folder / "summary.json").exists() and not c.result_dir(results).exists()

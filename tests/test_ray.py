@@ -144,29 +144,21 @@ def test_an_unreachable_cluster_is_a_clear_error(tmp_path):
 def test_ctrl_c_on_a_ray_sweep_stops_its_runs_and_brings_their_folders_back(cluster, tmp_path):
     """Ctrl-C on a sweep whose runs are on the cluster: each running run is stopped once (it can
     resume), its folder comes back here with the checkpoints it had, the waiting run never runs."""
-    from interrupt import processes_naming
+    from interrupt import processes_naming, signalled
 
     from edison.core.checkpoint import list_checkpoints
 
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "edison.cli", "sweep", "--task", "tetris", "--methods", "edison", "--seeds", "3",
            "--steps", "10000000", "--out", str(out), *SMALL, "--backend", "ray", "--ray-address", cluster]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    try:
-        deadline = time.time() + 240
-        while True:  # the two runs the cluster's 2 CPUs hold have checkpoints in their scratch folders
-            folders = {Path(a) for pid in processes_naming("edison-run-") for a in _cmdline(pid) if "edison-run-" in a}
-            if sum(bool(list_checkpoints(f)) for f in folders) >= 2:
-                break
-            assert proc.poll() is None and time.time() < deadline, proc.communicate() if proc.poll() is not None else ""
-            time.sleep(0.5)
-        os.killpg(proc.pid, signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 130, (stdout, stderr)
+
+    def two_trained() -> bool:  # the two runs the cluster's 2 CPUs hold have checkpoints in their scratch folders
+        folders = {Path(a) for pid in processes_naming("edison-run-") for a in _cmdline(pid) if "edison-run-" in a}
+        return sum(bool(list_checkpoints(f)) for f in folders) >= 2
+
+    rc, stdout, stderr = signalled(cmd, two_trained, lambda proc: os.killpg(proc.pid, signal.SIGINT),
+                                   leftovers="edison-run-")  # no run goes on training on the cluster
+    assert rc == 130, (stdout, stderr)
     assert "interrupted: stopping 3 runs on Ray" in stdout, stdout
     assert stderr.strip().splitlines()[-1] == "edison: interrupted; run the same sweep command to continue it", stderr
     back = [out / "runs" / "edison" / f"seed{seed}" for seed in range(3)]
@@ -177,10 +169,6 @@ def test_ctrl_c_on_a_ray_sweep_stops_its_runs_and_brings_their_folders_back(clus
         assert not (r / "summary.json").exists()
         log = (r.parent / f"{r.name}.log").read_text()
         assert log.count("edison: interrupted; continue with `edison train --resume") == 1, log
-    deadline = time.time() + 30
-    while processes_naming("edison-run-") and time.time() < deadline:
-        time.sleep(0.5)
-    assert processes_naming("edison-run-") == [], "no run goes on training on the cluster"
 
 
 def _cmdline(pid: int) -> list[str]:
@@ -193,22 +181,13 @@ def _cmdline(pid: int) -> list[str]:
 def test_sigterm_stops_a_run_with_ray_workers_as_ctrl_c_does(cluster, tmp_path):
     """ray.init makes SIGTERM exit the driver at once; a run keeps its own handling (stop as on
     a Ctrl-C, with the message saying how to continue)."""
+    from interrupt import signalled
+
     from edison.core.checkpoint import list_checkpoints
 
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "edison.cli", "train", "--task", "tetris", "--steps", "10000000", "--workers", "2",
            "--quiet", "--out", str(out), *SMALL, "--backend", "ray", "--ray-address", cluster]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    try:
-        deadline = time.time() + 240
-        while not list_checkpoints(out):
-            assert proc.poll() is None and time.time() < deadline, proc.communicate() if proc.poll() is not None else ""
-            time.sleep(0.5)
-        os.kill(proc.pid, signal.SIGTERM)
-        _, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 130, err
+    rc, _, err = signalled(cmd, lambda: bool(list_checkpoints(out)), lambda proc: os.kill(proc.pid, signal.SIGTERM))
+    assert rc == 130, err
     assert err.strip().splitlines()[-1] == f"edison: interrupted; continue with `edison train --resume {out}`", err
