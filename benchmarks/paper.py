@@ -13,7 +13,9 @@ A run that another experiment has already finished with the same settings (task,
 overrides, seed, budget) is copied from there, not trained again: the ablations' edison, p = 0.5,
 p = 1 (transform2act) and p = 0 (exploit) arms on the block tasks are the block grid's runs.
 ``--commit`` commits each finished run's artifacts as soon as it finishes. ``--dry-run`` lists
-the grid; ``--report-only`` rebuilds the report from what has finished.
+the grid; ``--report-only`` rebuilds the report from what has finished. Ctrl-C (or ``kill``)
+stops the grid: the running runs stop as on a Ctrl-C (resumable from their last checkpoints)
+and the waiting ones do not start.
 """
 
 from __future__ import annotations
