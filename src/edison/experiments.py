@@ -36,7 +36,6 @@ import queue
 import shutil
 import subprocess
 import sys
-import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -50,7 +49,7 @@ from edison.core import interrupt
 from edison.core.checks import check_int
 from edison.core.meta import parse_method
 from edison import launch
-from edison.launch import RunRef, TrainProcesses, steps_done
+from edison.launch import RunRef, TrainProcesses
 
 __all__ = [
     "Arm",
@@ -316,10 +315,12 @@ def progress_line(running: dict[Cell, tuple[float, int]], scratch: Path, waiting
     steps against its budget, the env steps left to the grid (``waiting``: its cells not started
     yet) and the time they take at the running cells' rates since they started (``running``:
     cell -> (start time, its env steps then))."""
-    def ref(c: Cell) -> RunRef:
-        return RunRef(c.key, c.scratch_dir(scratch), c.steps)
+    return launch.progress_line({_ref(c, scratch): start for c, start in running.items()},
+                                [_ref(c, scratch) for c in waiting], now)
 
-    return launch.progress_line({ref(c): start for c, start in running.items()}, [ref(c) for c in waiting], now)
+
+def _ref(cell: Cell, scratch: Path) -> RunRef:
+    return RunRef(cell.key, cell.scratch_dir(scratch), cell.steps)
 
 
 def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2, commit: bool = False,
@@ -363,9 +364,7 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
         shares.put(g)
     if groups is not None and jobs > 1 and todo:
         log("cores per run: " + ", ".join(",".join(map(str, g)) for g in groups))
-    running: dict[Cell, tuple[float, int]] = {}  # the cells training now: start time, env steps then
     procs = TrainProcesses(python)
-    lock = threading.Lock()
 
     def one(cell: Cell) -> tuple[Cell, int, float]:
         folder = cell.scratch_dir(scratch)
@@ -373,18 +372,13 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
         t0 = time.time()
         if not (folder / "summary.json").is_file():
             share = shares.get()
-            start = (time.time(), steps_done(folder))
             try:
                 with open(folder.parent / f"seed{cell.seed}.log", "a") as fh:
-                    proc = procs.start(cell.train_args(folder), fh, env, share)
+                    proc = procs.start(cell.train_args(folder), fh, env, share, run=_ref(cell, scratch))
                     if proc is None:  # the grid was interrupted before this run started
                         return cell, None, 0.0
-                    with lock:
-                        running[cell] = start
                     rc = procs.wait(proc)
             finally:
-                with lock:
-                    running.pop(cell, None)
                 shares.put(share)
             if rc != 0:
                 return cell, rc, time.time() - t0
@@ -404,11 +398,10 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
             while pending:
                 done, pending = wait(pending, timeout=progress_every, return_when=FIRST_COMPLETED)
                 if not done:
-                    waiting = [cell_of[f] for f in pending if not f.running()]  # not started yet
-                    with lock:
-                        now_running = dict(running)
+                    waiting = [_ref(cell_of[f], scratch) for f in pending if not f.running()]  # not started yet
+                    now_running = procs.running()
                     if now_running:
-                        log(progress_line(now_running, scratch, waiting, time.time()))
+                        log(launch.progress_line(now_running, waiting, time.time()))
                     continue
                 for fut in sorted(done, key=lambda f: cell_of[f].key):
                     cell, rc, dt = fut.result()

@@ -18,6 +18,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import IO, Callable, NamedTuple, Sequence
 
@@ -37,14 +38,16 @@ class TrainProcesses:
     def __init__(self, python: str = sys.executable):
         self.python = python
         self._lock = threading.Lock()
-        self._procs: set[subprocess.Popen] = set()
+        self._procs: dict[subprocess.Popen, tuple[RunRef, tuple[float, int]] | None] = {}  # -> run, start
         self._stopping = False
 
-    def start(self, args: Sequence[str], log: IO, env: dict[str, str],
-              cores: tuple[int, ...] | None = None) -> subprocess.Popen | None:
+    def start(self, args: Sequence[str], log: IO, env: dict[str, str], cores: tuple[int, ...] | None = None,
+              run: RunRef | None = None) -> subprocess.Popen | None:
         """Start ``edison train args`` (output to the open file ``log``) on ``cores`` (None: any);
-        None once the command is stopping. The calling thread must outlive the run (as one that
-        then calls :meth:`wait` does): Linux's parent-death signal follows the thread."""
+        None once the command is stopping. ``run`` names it in :meth:`running`. The calling thread
+        must outlive the run (as one that then calls :meth:`wait` does): Linux's parent-death
+        signal follows the thread."""
+        started = None if run is None else (run, (time.time(), steps_done(run.folder)))
         with self._lock:
             if self._stopping:
                 return None
@@ -54,7 +57,7 @@ class TrainProcesses:
             proc = subprocess.Popen([self.python, "-m", "edison.cli", "train", *args], stdin=subprocess.DEVNULL,
                                     stdout=log, stderr=subprocess.STDOUT, env={**env, PARENT_ENV: str(os.getpid())},
                                     **group)
-            self._procs.add(proc)
+            self._procs[proc] = started
         if cores is not None:  # before the run has imported anything, let alone sized itself
             try:
                 os.sched_setaffinity(proc.pid, cores)
@@ -68,7 +71,13 @@ class TrainProcesses:
             return proc.wait()
         finally:
             with self._lock:
-                self._procs.discard(proc)
+                self._procs.pop(proc, None)
+
+    def running(self) -> dict[RunRef, tuple[float, int]]:
+        """The named runs training now: their start times and env steps then (for
+        :func:`progress_line`)."""
+        with self._lock:
+            return dict(v for v in self._procs.values() if v is not None)
 
     def stop(self, log: Callable[[str], None] = print) -> None:
         """Start no more runs; stop the running ones as a Ctrl-C would (one SIGTERM each) and wait

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import time
-import threading
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
 from typing import Any
@@ -20,7 +19,7 @@ from edison.core.checkpoint import atomic_write_json, list_checkpoints
 from edison.core.checks import check_int
 from edison.core.meta import parse_method
 from edison.core.runfolder import check_path, claim, is_fresh, lock_folder, write_marker
-from edison.launch import RunRef, TrainProcesses, progress_line, steps_done
+from edison.launch import RunRef, TrainProcesses, progress_line
 
 
 def run_folder(out: Path, label: str, seed: int) -> Path:
@@ -153,22 +152,13 @@ def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, 
         else:
             args = _train_args(task, name, p, seed, steps, folder, str(folder), list(overrides), list(task_args))
             with open(log_path, "a") as log:
-                start = (time.time(), steps_done(folder))
-                proc = procs.start(args, log, env)
+                proc = procs.start(args, log, env, run=run)
                 if proc is None:  # the sweep was interrupted before this run started
                     return run.key, None, 0.0
-                with lock:
-                    running[run] = start
-                try:
-                    rc = procs.wait(proc)
-                finally:
-                    with lock:
-                        running.pop(run, None)
+                rc = procs.wait(proc)
         return run.key, rc, time.time() - t0
 
     procs = TrainProcesses()
-    running: dict[RunRef, tuple[float, int]] = {}  # the local runs training now: start time, env steps then
-    lock = threading.Lock()
     # A SIGTERM (`kill`) stops the sweep as a Ctrl-C does, where nothing else handles it.
     with interrupt.remembered(), ThreadPoolExecutor(max_workers=jobs) as pool:
         if backend == "ray":  # connected inside: a SIGTERM stops the sweep, not Ray's exit
@@ -182,8 +172,7 @@ def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, 
             while pending:
                 done, pending = wait(pending, timeout=progress_every, return_when=FIRST_COMPLETED)
                 if not done:
-                    with lock:
-                        now_running = dict(running)
+                    now_running = procs.running()  # local runs only
                     if now_running:
                         waiting = [ref_of[f] for f in pending if not f.running()]  # not started yet
                         print(progress_line(now_running, waiting, time.time()), flush=True)
