@@ -118,6 +118,52 @@ def test_a_sigterm_stops_the_block_as_a_ctrl_c_would_and_an_ignored_one_stays_ig
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
+_STOPPING = """
+import sys, time
+from pathlib import Path
+import edison.tasks
+from edison import training
+from edison.config import resolve
+from edison.core import interrupt
+from edison.core.task import make_task
+
+interrupt.STOP_STALL_S = 0.3
+user = {"task": "tetris", "steps": 3000, "batch_size": 500, "hidden": [16, 16], "num_envs": 4}
+t = training.start(resolve(make_task("tetris").train_defaults, user), Path(sys.argv[1]))
+step, close = t.step, t.close
+
+def ctrl_c_in_second_iteration():
+    if t.iteration == 1:
+        raise KeyboardInterrupt
+    return step()
+
+def slow_close():  # the stop's own work, taking float(sys.argv[2]) seconds
+    time.sleep(float(sys.argv[2]))
+    close()
+
+t.step, t.close = ctrl_c_in_second_iteration, slow_close
+try:
+    t.run()
+except KeyboardInterrupt:
+    pass
+time.sleep(1.0)  # past the stall time: a report still armed would fire now
+print("stopped", flush=True)
+"""
+
+
+@pytest.mark.parametrize("seconds", [1.5, 0.0])
+def test_a_stop_that_stalls_writes_every_threads_stack_and_one_in_time_writes_nothing(tmp_path, seconds):
+    import subprocess
+
+    r = subprocess.run([sys.executable, "-c", _STOPPING, str(tmp_path / "run"), str(seconds)], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout == "stopped\n", r.stdout + r.stderr
+    if seconds:
+        assert "Timeout (0:00:00" in r.stderr and "in slow_close" in r.stderr, r.stderr
+    else:
+        assert "Timeout" not in r.stderr, r.stderr
+
+
 _ORPHAN = """
 import os, sys, time
 from edison.core import interrupt
