@@ -164,6 +164,31 @@ def test_a_stop_that_stalls_writes_every_threads_stack_and_one_in_time_writes_no
         assert "Timeout" not in r.stderr, r.stderr
 
 
+_SLOW_EXIT = """
+import atexit, sys, time
+import edison.cli
+from edison.core import interrupt
+
+def interrupted(args):
+    raise KeyboardInterrupt
+
+interrupt.STOP_STALL_S = 0.3
+edison.cli.cmd_report = interrupted  # the command a Ctrl-C stops
+atexit.register(time.sleep, float(sys.argv[1]))  # an exit that takes this long
+sys.argv = ["edison", "report", "somewhere"]
+sys.exit(edison.cli.main())
+"""
+
+
+def test_an_edison_command_whose_exit_stalls_after_a_ctrl_c_writes_its_stacks():
+    # (A stop in time writing nothing is the trainer's test above: the interpreter's own teardown
+    # can take longer than this test's short stall time on a loaded machine.)
+    import subprocess
+
+    r = subprocess.run([sys.executable, "-c", _SLOW_EXIT, "1.5"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 130 and r.stderr.startswith("edison: interrupted\nTimeout (0:00:00.3"), r.stderr
+
+
 _ORPHAN = """
 import os, sys, time
 from edison.core import interrupt
