@@ -407,10 +407,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"edison: error: cannot use {where}{os_reason(e)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        if argv is None:  # the `edison` command, whose process ends now: if it does not, its stacks say why
-            from edison.core import interrupt
-
-            interrupt.report_stall()
         run = (args.resume or args.out) if args.command == "train" else None
         how = (f"; continue with `edison train --resume {run}`" if run else
                "; run the same sweep command to continue it" if args.command == "sweep" else "")

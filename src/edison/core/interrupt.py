@@ -23,35 +23,6 @@ from typing import Iterator
 
 _pending = False  # a Ctrl-C arrived while remembered() was active
 _installed = False  # remembered() is active
-_stall_armed = False  # report_stall() is waiting to write the stacks
-
-#: seconds a run may take to stop after a Ctrl-C before it writes every thread's stack to stderr
-STOP_STALL_S = 60.0
-
-
-def report_stall(seconds: float | None = None) -> None:
-    """If this process still runs ``seconds`` (default :data:`STOP_STALL_S`) from now, write the
-    stack of every thread to stderr, once: what a stop that hangs waits on (Python's
-    ``faulthandler``; the lines start with "Timeout"). Called when a stop begins; undone by
-    :func:`cancel_stall_report`. Nothing where stderr has no file descriptor."""
-    global _stall_armed
-    import faulthandler
-
-    try:
-        faulthandler.dump_traceback_later(STOP_STALL_S if seconds is None else seconds, exit=False, file=sys.stderr)
-    except (AttributeError, OSError, ValueError):  # stderr replaced by an object without a descriptor
-        return
-    _stall_armed = True
-
-
-def cancel_stall_report() -> None:
-    """Undo :func:`report_stall` (a stop that finished in time); nothing if it was not called."""
-    global _stall_armed
-    if _stall_armed:
-        import faulthandler
-
-        faulthandler.cancel_dump_traceback_later()
-        _stall_armed = False
 
 
 def pending() -> bool:

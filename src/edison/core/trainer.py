@@ -271,15 +271,9 @@ class Trainer:
         try:
             while self.env_steps < self.cfg.steps:
                 self.step()
-        except KeyboardInterrupt:  # a stop that hangs (rare) says where: every thread's stack on stderr
-            interrupt.report_stall()
-            raise
         finally:
-            try:
-                self.close()
-                self.logger.close()
-            finally:
-                interrupt.cancel_stall_report()
+            self.close()
+            self.logger.close()
         return self.finish()
 
     def step(self) -> dict[str, Any]:
