@@ -157,7 +157,9 @@ def test_ctrl_c_on_a_ray_sweep_stops_its_runs_and_brings_their_folders_back(clus
         return sum(bool(list_checkpoints(f)) for f in folders) >= 2
 
     rc, stdout, stderr = signalled(cmd, two_trained, lambda proc: os.killpg(proc.pid, signal.SIGINT),
-                                   leftovers="edison-run-")  # no run goes on training on the cluster
+                                   leftovers="edison-run-",  # no run goes on training on the cluster
+                                   # SIGINT as under a terminal, even where these tests run as a background job
+                                   preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     assert rc == 130, (stdout, stderr)
     assert "interrupted: stopping 3 runs on Ray" in stdout, stdout
     assert stderr.strip().splitlines()[-1] == "edison: interrupted; run the same sweep command to continue it", stderr
