@@ -15,7 +15,8 @@ p = 1 (transform2act) and p = 0 (exploit) arms on the block tasks are the block 
 ``--commit`` commits each finished run's artifacts as soon as it finishes. ``--dry-run`` lists
 the grid; ``--report-only`` rebuilds the report from what has finished. Ctrl-C (or ``kill``)
 stops the grid: the running runs stop as on a Ctrl-C (resumable from their last checkpoints)
-and the waiting ones do not start.
+and the waiting ones do not start. ``--learner-device cuda`` runs the PPO updates of the runs it
+starts or resumes on a GPU (no setting of a run changes, so finished runs still count).
 """
 
 from __future__ import annotations
@@ -101,8 +102,8 @@ def grid_command(args: argparse.Namespace, out: Path) -> str:
     """The command that trains this grid, as a report quotes it: the options that choose the
     grid (experiment, seeds, steps, tasks, methods) and a results folder other than the default
     (relative to the repository where it lies inside it). Where checkpoints go, how many runs
-    go at a time and whether runs are committed change no result and no machine's paths belong
-    in a report, so they stay out."""
+    go at a time, where they update and whether runs are committed change no setting and no
+    machine's paths belong in a report, so they stay out."""
     parts = ["python", "benchmarks/paper.py", args.experiment]
     for flag in ("seeds", "steps", "tasks", "methods"):
         if getattr(args, flag) is not None:
@@ -129,6 +130,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scratch", type=Path, default=None,
                     help="full run folders with checkpoints (default runs/paper/<experiment>)")
     ap.add_argument("--commit", action="store_true", help="git-commit each finished run's artifacts")
+    ap.add_argument("--learner-device", choices=["cpu", "cuda"], default=None,
+                    help="where the runs started or resumed now run their PPO updates (default: a new run's "
+                         "cpu, a resumed run's own); rollouts sample on the CPU cores either way")
     ap.add_argument("--progress-every", type=float, default=600.0, metavar="SECONDS",
                     help="seconds between progress lines while runs train (default 600)")
     ap.add_argument("--dry-run", action="store_true", help="list the grid and what is finished, train nothing")
@@ -140,6 +144,12 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--steps must be >= 1 (got {args.steps})")
     if not args.progress_every > 0:
         ap.error(f"--progress-every must be > 0 seconds (got {args.progress_every})")
+    if args.learner_device == "cuda" and not (args.dry_run or args.report_only):
+        import torch
+
+        if not torch.cuda.is_available():  # else every run of the grid would fail on it, one by one
+            ap.error(f"--learner-device cuda needs a CUDA GPU, and torch finds none on this machine (torch "
+                     f"{torch.__version__}, CUDA build {torch.version.cuda or 'none'}); leave it out to update on the CPU")
     tasks = [t.strip() for t in args.tasks.split(",")] if args.tasks else None
     exp = experiments(args.seeds, args.steps, tasks)[args.experiment]
     if tasks is not None and set(tasks) - set(exp.tasks):
@@ -180,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
                   if name not in (exp.name, "ptime")]
         try:
             failed = run_experiment(exp, source, scratch, jobs=args.jobs, commit=args.commit, shared=shared,
-                                    progress_every=args.progress_every)
+                                    progress_every=args.progress_every, learner_device=args.learner_device)
         except ValueError as err:  # a results folder holding other runs: say so, train nothing
             print(f"paper.py {exp.name}: {err}", file=sys.stderr)
             return 2

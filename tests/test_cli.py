@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from edison.cli import main
 
@@ -153,6 +154,11 @@ def test_sweep_bad_methods_exit_2(tmp_path, capsys):
                  "--progress-every", "0"]) == 2
     assert "progress_every must be > 0 seconds (got 0.0)" in err(capsys)
     assert not (tmp_path / "s").exists()
+    if not torch.cuda.is_available():  # refused at once, not run by run
+        assert main(["sweep", "--task", "tetris", "--methods", "edison", "--seeds", "2", "--out", str(tmp_path / "s"),
+                     "--set", "learner_device=cuda"]) == 2
+        assert "learner_device 'cuda' needs a CUDA GPU" in err(capsys)
+        assert not (tmp_path / "s").exists()
 
 
 def test_sweep_runs_every_pair_reports_and_continues(tmp_path):
@@ -188,6 +194,18 @@ def test_sweep_runs_every_pair_reports_and_continues(tmp_path):
     (out / "report.md").unlink()
     assert main(["report", str(out)]) == 0
     assert (out / "report.md").read_text() == report
+    # A run that fails (here: its folder damaged) is named, with where its log is; the others still report.
+    broken = out / "runs" / "transform2act" / "seed1"
+    (broken / "summary.json").unlink()
+    (broken / "config.json").write_text("{ not json")
+    (out / "report.md").unlink()
+    r = subprocess.run([sys.executable, "-m", "edison.cli", *args], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert r.stderr.startswith("edison: error: 1 of 4 runs failed: transform2act/seed1 (each run's log: ") \
+        and "Traceback" not in r.stderr, r.stderr
+    assert "the same sweep command runs them again; the report holds the other runs" in r.stderr
+    assert "config" in (broken.parent / "seed1.log").read_text()
+    assert "edison" in (out / "report.md").read_text()
 
 
 def test_eval_a_given_design_file_and_bad_design_files(run_dir, tmp_path, capsys):

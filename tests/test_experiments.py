@@ -9,6 +9,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+import torch
 
 from edison.experiments import Arm, Cell, Experiment, compare, core_groups, grid, is_finished, progress_line, \
     run_experiment, write_experiment_report
@@ -99,7 +100,9 @@ def test_runner_skips_finished_runs_and_reports_partial_grids(tmp_path):
     second = Cell("tetris", other, 0, 2000)
     exp2 = Experiment("t", "T", "two runs", (first, second), reference="transform2act")
     log.clear()
-    assert run_experiment(exp2, results, scratch, jobs=2, log=log.append, progress_every=0.2) == []
+    assert run_experiment(exp2, results, scratch, jobs=2, log=log.append, progress_every=0.2,
+                          learner_device="cpu") == []
+    assert json.loads((second.scratch_dir(scratch) / "config.json").read_text())["learner_device"] == "cpu"
     assert "2 runs, 1 finished, 1 to go" in log[0]
     assert [line for line in log[1:] if "tetris/transform2act" in line] == []
     # While it trains, the runner says how far the running run is (its own metrics.csv).
@@ -174,9 +177,23 @@ def test_an_interrupted_run_resumes_from_its_folder(tmp_path):
     cell = Cell("tetris", Arm("edison", "edison"), 3, 500)
     folder = cell.scratch_dir(tmp_path)
     assert "--resume" not in cell.train_args(folder)
+    # where the update runs goes to a new run and a resumed one alike
+    assert cell.train_args(folder, "cuda") == cell.train_args(folder) + ["--set", "learner_device=cuda"]
     folder.mkdir(parents=True)
     (folder / "config.json").write_text("{}")
     assert cell.train_args(folder) == ["--resume", str(folder), "--quiet"]
+    assert cell.train_args(folder, "cpu") == ["--resume", str(folder), "--quiet", "--set", "learner_device=cpu"]
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
+def test_a_grid_asked_to_update_on_a_missing_gpu_says_so_before_it_starts(tmp_path, capsys):
+    paper = _paper()
+    with pytest.raises(SystemExit) as e:
+        paper.main(["blocks", "--learner-device", "cuda", "--results", str(tmp_path / "r"),
+                    "--scratch", str(tmp_path / "s")])
+    assert e.value.code == 2
+    assert "--learner-device cuda needs a CUDA GPU" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists() and not (tmp_path / "s").exists()
 
 
 def test_compare_calls_a_difference_within_the_spread_no_difference():

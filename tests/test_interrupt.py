@@ -118,6 +118,54 @@ def test_a_sigterm_stops_the_block_as_a_ctrl_c_would_and_an_ignored_one_stays_ig
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
+_ORPHAN = """
+import os, sys, time
+from edison.core import interrupt
+from edison.launch import watch_parent
+watch_parent(os.getppid(), every=0.05)
+try:
+    with interrupt.remembered():
+        print("ready", flush=True)
+        time.sleep(60)
+    sys.exit(1)
+except KeyboardInterrupt:
+    open(sys.argv[1], "w").write("stopped")
+    sys.exit(130)
+"""
+
+
+@pytest.mark.skipif(os.name != "posix", reason="POSIX process parents")
+def test_a_run_whose_parent_is_killed_gets_a_sigterm_from_its_watching_thread(tmp_path):
+    # The watcher is what a run uses where Linux's parent-death signal is not there (macOS, BSD):
+    # its parent, killed outright, passes nothing on, yet the child stops as on a Ctrl-C.
+    import subprocess
+
+    marker = tmp_path / "stopped"
+    parent = subprocess.Popen([sys.executable, "-c", (
+        "import subprocess, sys, time\n"
+        f"child = subprocess.Popen([sys.executable, '-c', {_ORPHAN!r}, {str(marker)!r}], stdout=subprocess.PIPE, text=True)\n"
+        "assert child.stdout.readline() == 'ready\\n'\n"
+        "print(child.pid, flush=True)\n"
+        "time.sleep(60)\n")], stdout=subprocess.PIPE, text=True)
+    try:
+        child = int(parent.stdout.readline())
+        time.sleep(0.3)
+        assert not marker.exists()  # it trains on while its parent lives
+        parent.kill()
+        parent.wait()
+        deadline = time.time() + 10
+        while not marker.exists():
+            assert time.time() < deadline, "the orphan did not stop"
+            time.sleep(0.05)
+        while os.path.exists(f"/proc/{child}") and time.time() < deadline:
+            time.sleep(0.05)
+        assert marker.read_text() == "stopped"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
+
+
 def test_a_dropped_ctrl_c_stops_a_sampler_that_waits_for_its_workers(tmp_path, unraisable):
     user = {"task": "tetris", "steps": 3000, "batch_size": 1000, "hidden": [16, 16], "num_envs": 4, "workers": 2}
     c = resolve(make_task("tetris").train_defaults, user)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 import edison.tasks  # noqa: F401
 from edison.config import resolve
@@ -40,7 +41,9 @@ def _free_port() -> int:
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     """A head node on this machine; yields its address. Ray clusters require an auth token: this
-    one's is set in the environment, which the driver and every edison command inherit."""
+    one's is set in the environment, which the driver and every edison command inherit. It
+    declares one GPU (a resource Ray hands out; there is no such device here), for the runs that
+    ask for one."""
     ray_bin = str(Path(sys.executable).with_name("ray"))
     port = _free_port()
     tmp = tmp_path_factory.mktemp("ray")
@@ -48,7 +51,7 @@ def cluster(tmp_path_factory):
     os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_worker_niceness="0")  # Ray starts workers at nice 15
     subprocess.run([ray_bin, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(port),
-                    "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats",
+                    "--num-cpus", "2", "--num-gpus", "1", "--include-dashboard", "false", "--disable-usage-stats",
                     "--temp-dir", str(tmp)], check=True, env=env, capture_output=True)
     try:
         yield f"127.0.0.1:{port}"
@@ -132,6 +135,26 @@ def test_a_sweep_on_ray_collects_its_runs_and_reports(cluster, tmp_path):
     # a sweep run again finds everything finished
     r = edison(*args, "--backend", "ray", "--ray-address", cluster)
     assert r.returncode == 0 and "4 already finished" in r.stdout
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
+def test_a_ray_sweep_updating_on_cuda_gives_each_run_a_gpu_of_the_cluster(cluster, tmp_path):
+    # Ray places the run on the cluster's one GPU and shows it that one alone; torch finds no CUDA
+    # device behind it here, so the run stops at once, its error naming the GPU it was given.
+    out = tmp_path / "sweep"
+    r = edison("sweep", "--task", "tetris", "--methods", "edison", "--seeds", "1", "--steps", "2000",
+               "--out", str(out), *SMALL, "--set", "learner_device=cuda", "--backend", "ray", "--ray-address", cluster)
+    assert r.returncode == 1 and "edison: error: 1 of 1 runs failed: edison/seed0 (each run's log" in r.stderr, r.stderr
+    log = (out / "runs" / "edison" / "seed0.log").read_text()
+    assert "learner_device 'cuda' needs a CUDA GPU" in log and "CUDA_VISIBLE_DEVICES='0'" in log, log
+
+
+def test_runs_asking_for_more_gpus_than_the_cluster_has_are_refused_before_any_starts(cluster):
+    from edison.core.workers import WorkerError
+    from edison.distributed import RemoteRuns
+
+    with pytest.raises(WorkerError, match=r"take 2 GPU each, and the Ray cluster at 127\.0\.0\.1:\d+ has 1: start"):
+        RemoteRuns(cluster, gpus=2)
 
 
 def test_an_unreachable_cluster_is_a_clear_error(tmp_path):

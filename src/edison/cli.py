@@ -387,6 +387,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from edison.core.checkpoint import CheckpointError, OutputError
     from edison.core.task import DesignError
     from edison.core.workers import WorkerError
+    from edison.sweep import SweepFailed
 
     try:
         return int(args.fn(args) or 0)
@@ -396,7 +397,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OutputError as e:
         print(f"edison: error: {e}", file=sys.stderr)
         return 1
-    except WorkerError as e:
+    except (WorkerError, SweepFailed) as e:
         print(f"edison: error: {e}", file=sys.stderr)  # a run's error says where it can continue from
         return 1
     except OSError as e:  # a file the command needs and cannot use, where no other message names it

@@ -261,14 +261,24 @@ class _RemoteRun:
 class RemoteRuns:
     """A sweep's ``edison train`` runs on the cluster at ``address``: :meth:`submit` one, :meth:`wait`
     for it (its run folder is unpacked here), :meth:`stop` them all. A run whose node dies is
-    started again from the folder it was submitted with (twice at most)."""
+    started again from the folder it was submitted with (twice at most). With ``gpus`` (runs
+    whose PPO update is on ``cuda``) each run holds that many of the cluster's GPUs: Ray places
+    it on a node that has them and shows it those alone (``CUDA_VISIBLE_DEVICES``); a cluster
+    with fewer is a :class:`WorkerError` before any run starts."""
 
-    def __init__(self, address: str | None):
+    def __init__(self, address: str | None, gpus: float = 0):
         import threading
 
         self.ray = require_ray()
         connect(address)
-        self._actor = self.ray.remote(num_cpus=1, max_concurrency=2, max_restarts=2, max_task_retries=2)(_RemoteRun)
+        if gpus > 0:
+            have = self.ray.cluster_resources().get("GPU", 0)
+            if have < gpus:
+                raise WorkerError(f"runs with learner_device=cuda take {gpus:g} GPU each, and the Ray cluster at "
+                                  f"{address or 'this machine'} has {have:g}: start its GPU nodes with "
+                                  "`ray start --num-gpus N ...`, or leave learner_device=cuda out to update on CPUs")
+        self._actor = self.ray.remote(num_cpus=1, num_gpus=gpus, max_concurrency=2, max_restarts=2,
+                                      max_task_retries=2)(_RemoteRun)
         self._lock = threading.Lock()
         self._running: dict[Any, Any] = {}  # the result ref of each run not collected yet: its actor
         self._stopping = False

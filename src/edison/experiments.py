@@ -111,10 +111,13 @@ class Cell:
     def scratch_dir(self, scratch: Path) -> Path:
         return Path(scratch) / self.task / self.label / f"seed{self.seed}"
 
-    def train_args(self, folder: Path) -> list[str]:
-        """``edison train`` arguments: resume ``folder`` when it holds a run, else start it."""
+    def train_args(self, folder: Path, learner_device: str | None = None) -> list[str]:
+        """``edison train`` arguments: resume ``folder`` when it holds a run, else start it;
+        ``learner_device`` (where the PPO update runs, which changes no setting of the cell)
+        for the new run or the resumed one alike."""
+        where = [] if learner_device is None else ["--set", f"learner_device={learner_device}"]
         if (folder / "config.json").is_file():
-            return ["--resume", str(folder), "--quiet"]
+            return ["--resume", str(folder), "--quiet", *where]
         name, p = parse_method(self.arm.method)
         args = ["--task", self.task, "--method", name, "--seed", str(self.seed), "--steps", str(self.steps),
                 "--out", str(folder), "--quiet"]
@@ -124,7 +127,7 @@ class Cell:
             args += ["--set", s]
         for k, v in self.task_args:
             args += ["--task-arg", f"{k}={json.dumps(v)}"]
-        return args
+        return args + where
 
     @property
     def identity(self) -> tuple:
@@ -325,10 +328,13 @@ def _ref(cell: Cell, scratch: Path) -> RunRef:
 
 def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2, commit: bool = False,
                    log: Callable[[str], None] = print, python: str = sys.executable,
-                   shared: Sequence[tuple[Experiment, Path]] = (), progress_every: float = 600.0) -> list[str]:
+                   shared: Sequence[tuple[Experiment, Path]] = (), progress_every: float = 600.0,
+                   learner_device: str | None = None) -> list[str]:
     """Train every unfinished cell (``jobs`` at a time), copy each finished run's artifacts into
     ``results`` and (``commit``) commit them; returns the keys of the cells that failed. Every
     ``progress_every`` seconds without a run finishing, one :func:`progress_line` is logged.
+    ``learner_device`` (``"cpu"``, ``"cuda"``; None: each run's own, ``cpu`` for a new one) is
+    where the runs started or resumed here run their PPO updates.
 
     ``shared`` lists other grids with their results folders: a cell that is the same run as a
     finished cell of one of them (same task, method, overrides, seed, budget and task arguments;
@@ -374,7 +380,7 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
             share = shares.get()
             try:
                 with open(folder.parent / f"seed{cell.seed}.log", "a") as fh:
-                    proc = procs.start(cell.train_args(folder), fh, env, share, run=_ref(cell, scratch))
+                    proc = procs.start(cell.train_args(folder, learner_device), fh, env, share, run=_ref(cell, scratch))
                     if proc is None:  # the grid was interrupted before this run started
                         return cell, None, 0.0
                     rc = procs.wait(proc)

@@ -7,8 +7,8 @@ a Ctrl-C (it stops and can resume from its last checkpoint) even where a shell s
 command in the background with SIGINT ignored, and the command waits for them. Without this the
 Ctrl-C reached the runs directly, the command took their exit as a failed run and started the
 next waiting one. A command killed outright (SIGKILL, the out-of-memory killer) cannot pass
-anything on: on Linux each run asks the kernel for a SIGTERM when the command dies
-(:func:`follow_parent`), so no run trains on unseen.
+anything on: each run gets a SIGTERM when the command dies (:func:`follow_parent`: from the
+kernel on Linux, from a thread of its own watching for it elsewhere), so no run trains on unseen.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import numpy as np
 
 from edison.core.runlog import format_duration
 
-__all__ = ["RunRef", "TrainProcesses", "follow_parent", "progress_line", "steps_done"]
+__all__ = ["RunRef", "TrainProcesses", "follow_parent", "progress_line", "steps_done", "watch_parent"]
 
 #: set by :class:`TrainProcesses` in a run's environment: the pid of the command that started it
 PARENT_ENV = "EDISON_STOPS_WITH"
@@ -107,22 +107,45 @@ class TrainProcesses:
 
 
 def follow_parent() -> None:
-    """In a run :class:`TrainProcesses` started (``edison train`` calls this first): have the kernel
-    send it a SIGTERM, which it takes as a Ctrl-C, when the command that started it dies, and
-    send one at once if that command is gone already. Linux only; elsewhere, and in a run started
-    any other way, nothing."""
+    """In a run :class:`TrainProcesses` started (``edison train`` calls this first): get a SIGTERM,
+    which the run takes as a Ctrl-C, when the command that started it dies, and one at once if
+    that command is gone already. On Linux the kernel sends it (the parent-death signal); on
+    other POSIX systems a thread of the run watches for the parent's end (:func:`watch_parent`).
+    In a run started any other way, nothing."""
     parent = os.environ.pop(PARENT_ENV, None)  # not for the run's own worker processes
-    if parent is None or not sys.platform.startswith("linux"):
+    if parent is None or os.name != "posix":
         return
+    if not (sys.platform.startswith("linux") and _parent_death_signal()):
+        watch_parent(int(parent))
+    elif str(os.getppid()) != parent:  # the command died before the request was made
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+def _parent_death_signal() -> bool:
+    """Ask Linux for a SIGTERM when this process's parent (strictly: the thread that started it)
+    ends; False where the request cannot be made."""
     import ctypes
 
     PR_SET_PDEATHSIG = 1
     try:
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-    except (OSError, AttributeError):  # no prctl here: the run goes on without
-        return
-    if str(os.getppid()) != parent:  # the command died before the request was made
+        return ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def watch_parent(parent: int, every: float = 1.0) -> threading.Thread:
+    """A daemon thread that sends this process a SIGTERM once its parent is no longer ``parent``
+    (checked every ``every`` seconds, first at once): an orphan is handed to another process,
+    so its parent pid changes when the parent dies."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(every)
         os.kill(os.getpid(), signal.SIGTERM)
+
+    thread = threading.Thread(target=watch, name="edison-watch-parent", daemon=True)
+    thread.start()
+    return thread
 
 
 class RunRef(NamedTuple):

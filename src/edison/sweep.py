@@ -79,6 +79,7 @@ def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path,
         raise ValueError(f"progress_every must be > 0 seconds (got {progress_every})")
     runs = plan(methods, seeds)
     budgets = {}  # each run's env steps, for the progress lines
+    devices = set()  # where the runs' PPO updates go
     # Fail fast, before the folder is touched, on a bad task, task argument, --set value or backend.
     built = make_task(task, **dict(task_args))
     for label, name, p, seed in runs:
@@ -87,6 +88,7 @@ def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path,
             user["steps"] = steps
         cfg = resolve(getattr(built, "train_defaults", {}), user, list(overrides))
         budgets[run_folder(out, label, seed)] = cfg.steps
+        devices.add(cfg.learner_device)
         if cfg.task_args != dict(task_args):
             make_task(task, **cfg.task_args)
     if backend not in ("local", "ray"):
@@ -98,6 +100,10 @@ def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path,
             check_ray(ray_address)
         except WorkerError as e:
             raise ValueError(str(e)) from None
+    elif "cuda" in devices:  # else every run would fail on it in turn (a Ray cluster's GPUs are checked there)
+        from edison.training import check_learner_device
+
+        check_learner_device(cfg)
     spec = {"task": task, "methods": methods, "seeds": seeds, "steps": steps, "overrides": list(overrides),
             "task_args": [list(kv) for kv in task_args]}
     spec_path = out / "sweep.json"
@@ -113,14 +119,16 @@ def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path,
     with lock:
         if is_fresh(out):
             write_marker(out, "sweep")
-        atomic_write_json(spec_path, spec)
         return _run(task, runs, steps, out, jobs, overrides, task_args, threshold, backend, ray_address,
-                    budgets, progress_every)
+                    budgets, progress_every, lambda: atomic_write_json(spec_path, spec),
+                    gpus=1 if "cuda" in devices else 0)
 
 
 def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, overrides, task_args,
          threshold: float | None, backend: str, ray_address: str | None, budgets: dict[Path, int],
-         progress_every: float) -> Path:
+         progress_every: float, write_spec, gpus: float = 0) -> Path:
+    """The sweep's runs; ``write_spec()`` once the backend is ready (a cluster refused leaves no
+    spec behind that would hold the folder to this sweep)."""
     from edison.report import write_report
 
     todo = [(r, run_folder(out, r[0], r[3])) for r in runs]
@@ -164,7 +172,8 @@ def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, 
         if backend == "ray":  # connected inside: a SIGTERM stops the sweep, not Ray's exit
             from edison.distributed import RemoteRuns
 
-            remote = RemoteRuns(ray_address)
+            remote = RemoteRuns(ray_address, gpus=gpus)
+        write_spec()
         refs = [(r, RunRef(f"{r[0]}/seed{r[3]}", f, budgets[f])) for r, f in todo]
         ref_of = {pool.submit(one, r, ref): ref for r, ref in refs}
         pending, finished = set(ref_of), 0
@@ -189,8 +198,19 @@ def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, 
                 fut.cancel()
             (remote if backend == "ray" else procs).stop(lambda line: print(line, flush=True))
             raise
+    if failures and len(failures) == len(runs):  # nothing to report on
+        raise SweepFailed(_failed(failures, len(runs), out))
     path = write_report(out, threshold=threshold)
     print(f"report: {path}", flush=True)
     if failures:
-        raise RuntimeError(f"{len(failures)} runs failed: {', '.join(failures)}")
+        raise SweepFailed(_failed(failures, len(runs), out) + f"; the report holds the other runs ({path})")
     return path
+
+
+class SweepFailed(RuntimeError):
+    """Runs of a sweep failed (their logs say why); the others finished."""
+
+
+def _failed(names: list[str], total: int, out: Path) -> str:
+    return (f"{len(names)} of {total} runs failed: {', '.join(sorted(names))} (each run's log: "
+            f"{out}/runs/<label>/seed<k>.log); the same sweep command runs them again")

@@ -10,6 +10,7 @@ run ends (``curves.png``) and the learner's device.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -31,8 +32,10 @@ BACKENDS = ("local", "inline", "ray")
 def check_learner_device(cfg: Config) -> torch.device:
     """The device of the PPO update; :class:`ConfigError` (one line) where it is not available."""
     if cfg.learner_device == "cuda" and not torch.cuda.is_available():
+        visible = os.environ.get("CUDA_VISIBLE_DEVICES")
+        shown = "" if visible is None else f", CUDA_VISIBLE_DEVICES={visible!r}"
         raise ConfigError("learner_device 'cuda' needs a CUDA GPU, and torch finds none on this machine "
-                          f"(torch {torch.__version__}, CUDA build {torch.version.cuda or 'none'}); "
+                          f"(torch {torch.__version__}, CUDA build {torch.version.cuda or 'none'}{shown}); "
                           "use --set learner_device=cpu")
     return torch.device(cfg.learner_device)
 
