@@ -145,11 +145,10 @@ def main(argv: list[str] | None = None) -> int:
     if not args.progress_every > 0:
         ap.error(f"--progress-every must be > 0 seconds (got {args.progress_every})")
     if args.learner_device == "cuda" and not (args.dry_run or args.report_only):
-        import torch
+        from edison.training import cuda_missing
 
-        if not torch.cuda.is_available():  # else every run of the grid would fail on it, one by one
-            ap.error(f"--learner-device cuda needs a CUDA GPU, and torch finds none on this machine (torch "
-                     f"{torch.__version__}, CUDA build {torch.version.cuda or 'none'}); leave it out to update on the CPU")
+        if why := cuda_missing():  # else every run of the grid would fail on it, one by one
+            ap.error(f"--learner-device cuda needs a CUDA GPU, and {why}; leave it out to update on the CPU")
     tasks = [t.strip() for t in args.tasks.split(",")] if args.tasks else None
     exp = experiments(args.seeds, args.steps, tasks)[args.experiment]
     if tasks is not None and set(tasks) - set(exp.tasks):

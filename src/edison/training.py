@@ -29,14 +29,20 @@ __all__ = ["BACKENDS", "read_config", "resume", "start", "train"]
 BACKENDS = ("local", "inline", "ray")
 
 
+def cuda_missing() -> str | None:
+    """Why torch finds no CUDA GPU here ("torch finds none on this machine (...)"), or None."""
+    if torch.cuda.is_available():
+        return None
+    visible = os.environ.get("CUDA_VISIBLE_DEVICES")
+    shown = "" if visible is None else f", CUDA_VISIBLE_DEVICES={visible!r}"
+    return (f"torch finds none on this machine (torch {torch.__version__}, CUDA build "
+            f"{torch.version.cuda or 'none'}{shown})")
+
+
 def check_learner_device(cfg: Config) -> torch.device:
     """The device of the PPO update; :class:`ConfigError` (one line) where it is not available."""
-    if cfg.learner_device == "cuda" and not torch.cuda.is_available():
-        visible = os.environ.get("CUDA_VISIBLE_DEVICES")
-        shown = "" if visible is None else f", CUDA_VISIBLE_DEVICES={visible!r}"
-        raise ConfigError("learner_device 'cuda' needs a CUDA GPU, and torch finds none on this machine "
-                          f"(torch {torch.__version__}, CUDA build {torch.version.cuda or 'none'}{shown}); "
-                          "use --set learner_device=cpu")
+    if cfg.learner_device == "cuda" and (why := cuda_missing()):
+        raise ConfigError(f"learner_device 'cuda' needs a CUDA GPU, and {why}; use --set learner_device=cpu")
     return torch.device(cfg.learner_device)
 
 
