@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from edison.experiments import Arm, Cell, Experiment, compare, core_groups, grid, is_finished, progress_line, \
+from edison.experiments import Arm, Cell, Experiment, compare, core_groups, grid, is_finished, \
     run_experiment, write_experiment_report
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -152,6 +152,8 @@ def test_runner_skips_finished_runs_and_reports_partial_grids(tmp_path):
 
 
 def test_progress_line_counts_each_runs_own_steps_and_the_grid_left(tmp_path):
+    from edison.launch import progress_line
+
     def metrics(cell, *steps):
         folder = cell.scratch_dir(tmp_path)
         folder.mkdir(parents=True)
@@ -162,15 +164,16 @@ def test_progress_line_counts_each_runs_own_steps_and_the_grid_left(tmp_path):
     metrics(a, 400, 1400)  # resumed at 400, 1000 steps in 10 s: 100 steps/s
     metrics(b, 1000)  # no step since it started: no rate yet
     metrics(c, 500)  # waiting, interrupted earlier at 500 of its 3000
-    line = progress_line({a: (100.0, 400), b: (105.0, 1000)}, tmp_path, [c, waiting_fresh], now=110.0)
+    line = progress_line({a.run_ref(tmp_path): (100.0, 400), b.run_ref(tmp_path): (105.0, 1000)},
+                         [c.run_ref(tmp_path), waiting_fresh.run_ref(tmp_path)], now=110.0)
     # left: 1600 + 2000 (running) + 2500 + 2000 (waiting) = 8100 steps at 100 steps/s
     assert line == ("progress: tetris/edison/seed0 1,400/3,000, tetris/transform2act/seed0 1,000/3,000; "
                     "8,100 env steps to go, about 1m21s at the current rate")
-    line = progress_line({b: (105.0, 1000)}, tmp_path, [], now=110.0)
+    line = progress_line({b.run_ref(tmp_path): (105.0, 1000)}, [], now=110.0)
     assert line.endswith("; 2,000 env steps to go, time left not known yet")
     # a folder being written, or without metrics yet, counts as no steps
     (b.scratch_dir(tmp_path) / "metrics.csv").write_text("iteration,env_steps\n0,")
-    assert progress_line({b: (105.0, 0)}, tmp_path, [], now=110.0).startswith("progress: tetris/transform2act/seed0 0/3,000;")
+    assert progress_line({b.run_ref(tmp_path): (105.0, 0)}, [], now=110.0).startswith("progress: tetris/transform2act/seed0 0/3,000;")
 
 
 def test_an_interrupted_run_resumes_from_its_folder(tmp_path):

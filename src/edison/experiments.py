@@ -111,6 +111,10 @@ class Cell:
     def scratch_dir(self, scratch: Path) -> Path:
         return Path(scratch) / self.task / self.label / f"seed{self.seed}"
 
+    def run_ref(self, scratch: Path) -> RunRef:
+        """The cell's run where it trains, as progress lines name it (:func:`edison.launch.progress_line`)."""
+        return RunRef(self.key, self.scratch_dir(scratch), self.steps)
+
     def train_args(self, folder: Path, learner_device: str | None = None) -> list[str]:
         """``edison train`` arguments: resume ``folder`` when it holds a run, else start it;
         ``learner_device`` (where the PPO update runs, which changes no setting of the cell)
@@ -312,27 +316,13 @@ def _shared_run(cell: Cell, shared: Sequence[tuple[Experiment, Path]]) -> Path |
     return None
 
 
-def progress_line(running: dict[Cell, tuple[float, int]], scratch: Path, waiting: Sequence[Cell],
-                  now: float) -> str:
-    """One line on a grid at work (:func:`edison.launch.progress_line`): each running cell's env
-    steps against its budget, the env steps left to the grid (``waiting``: its cells not started
-    yet) and the time they take at the running cells' rates since they started (``running``:
-    cell -> (start time, its env steps then))."""
-    return launch.progress_line({_ref(c, scratch): start for c, start in running.items()},
-                                [_ref(c, scratch) for c in waiting], now)
-
-
-def _ref(cell: Cell, scratch: Path) -> RunRef:
-    return RunRef(cell.key, cell.scratch_dir(scratch), cell.steps)
-
-
 def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2, commit: bool = False,
                    log: Callable[[str], None] = print, python: str = sys.executable,
                    shared: Sequence[tuple[Experiment, Path]] = (), progress_every: float = 600.0,
                    learner_device: str | None = None) -> list[str]:
     """Train every unfinished cell (``jobs`` at a time), copy each finished run's artifacts into
     ``results`` and (``commit``) commit them; returns the keys of the cells that failed. Every
-    ``progress_every`` seconds without a run finishing, one :func:`progress_line` is logged.
+    ``progress_every`` seconds without a run finishing, one :func:`edison.launch.progress_line` is logged.
     ``learner_device`` (``"cpu"``, ``"cuda"``; None: each run's own, ``cpu`` for a new one) is
     where the runs started or resumed here run their PPO updates.
 
@@ -380,7 +370,7 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
             share = shares.get()
             try:
                 with open(folder.parent / f"seed{cell.seed}.log", "a") as fh:
-                    proc = procs.start(cell.train_args(folder, learner_device), fh, env, share, run=_ref(cell, scratch))
+                    proc = procs.start(cell.train_args(folder, learner_device), fh, env, share, run=cell.run_ref(scratch))
                     if proc is None:  # the grid was interrupted before this run started
                         return cell, None, 0.0
                     rc = procs.wait(proc)
@@ -404,7 +394,7 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
             while pending:
                 done, pending = wait(pending, timeout=progress_every, return_when=FIRST_COMPLETED)
                 if not done:
-                    waiting = [_ref(cell_of[f], scratch) for f in pending if not f.running()]  # not started yet
+                    waiting = [cell_of[f].run_ref(scratch) for f in pending if not f.running()]  # not started yet
                     now_running = procs.running()
                     if now_running:
                         log(launch.progress_line(now_running, waiting, time.time()))
