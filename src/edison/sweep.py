@@ -11,8 +11,9 @@ import json
 import os
 import time
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, NamedTuple
 
 from edison.core import interrupt
 from edison.core.checkpoint import atomic_write_json, list_checkpoints
@@ -26,8 +27,22 @@ def run_folder(out: Path, label: str, seed: int) -> Path:
     return out / "runs" / label / f"seed{seed}"
 
 
-def plan(methods: str, seeds: int) -> list[tuple[str, str, float | None, int]]:
-    """(label, method, p, seed) for every pair; validates the method list."""
+class SweepRun(NamedTuple):
+    """One (method, seed) pair of a sweep: ``label`` names it in folders and reports, ``method``
+    and ``p`` are what ``edison train`` gets."""
+
+    label: str
+    method: str
+    p: float | None
+    seed: int
+
+    @property
+    def key(self) -> str:
+        return f"{self.label}/seed{self.seed}"
+
+
+def plan(methods: str, seeds: int) -> list[SweepRun]:
+    """Every (method, seed) pair; validates the method list."""
     labels = [m.strip() for m in methods.split(",") if m.strip()]
     if not labels:
         raise ValueError("--methods is empty; give e.g. edison,transform2act,fixed:0.5,exploit")
@@ -38,26 +53,45 @@ def plan(methods: str, seeds: int) -> list[tuple[str, str, float | None, int]]:
     for label in labels:
         name, p = parse_method(label)
         for s in range(seeds):
-            out.append((label, name, p, s))
+            out.append(SweepRun(label, name, p, s))
     return out
 
 
-def _train_args(task: str, name: str, p: float | None, seed: int, steps: int | None, folder: Path, where: str,
-                overrides: list[str], task_args: list[tuple[str, Any]]) -> list[str]:
-    """The arguments of ``edison train`` for one run: resume ``folder`` if it has a checkpoint,
-    else start it; ``where`` is the run folder's path as the command will see it."""
-    if list_checkpoints(folder):
-        return ["--resume", where, "--quiet"]
-    cmd = ["--task", task, "--method", name, "--seed", str(seed), "--out", where, "--quiet", "--overwrite"]
-    if p is not None:
-        cmd += ["--p", repr(p)]
-    if steps is not None:
-        cmd += ["--steps", str(steps)]
-    for o in overrides:
-        cmd += ["--set", o]
-    for k, v in task_args:
-        cmd += ["--task-arg", f"{k}={json.dumps(v)}"]
-    return cmd
+@dataclass(frozen=True)
+class _Sweep:
+    """What a sweep asked for, checked: its task, runs, budget and settings, and each run's env
+    steps (for the progress lines)."""
+
+    task: str
+    runs: list[SweepRun]
+    steps: int | None
+    out: Path
+    overrides: tuple[str, ...]
+    task_args: tuple[tuple[str, Any], ...]
+    budgets: dict[SweepRun, int]
+
+    def folder(self, run: SweepRun) -> Path:
+        return run_folder(self.out, run.label, run.seed)
+
+    def run_ref(self, run: SweepRun) -> RunRef:
+        return RunRef(run.key, self.folder(run), self.budgets[run])
+
+    def train_args(self, run: SweepRun, where: str) -> list[str]:
+        """The arguments of ``edison train`` for one run: resume its folder if it has a
+        checkpoint, else start it; ``where`` is the run folder's path as the command will see it."""
+        if list_checkpoints(self.folder(run)):
+            return ["--resume", where, "--quiet"]
+        cmd = ["--task", self.task, "--method", run.method, "--seed", str(run.seed), "--out", where, "--quiet",
+               "--overwrite"]
+        if run.p is not None:
+            cmd += ["--p", repr(run.p)]
+        if self.steps is not None:
+            cmd += ["--steps", str(self.steps)]
+        for o in self.overrides:
+            cmd += ["--set", o]
+        for k, v in self.task_args:
+            cmd += ["--task-arg", f"{k}={json.dumps(v)}"]
+        return cmd
 
 
 def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path, jobs: int | None = None,
@@ -82,12 +116,12 @@ def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path,
     devices = set()  # where the runs' PPO updates go
     # Fail fast, before the folder is touched, on a bad task, task argument, --set value or backend.
     built = make_task(task, **dict(task_args))
-    for label, name, p, seed in runs:
-        user = {"task": task, "method": name, "p": p, "seed": seed, "task_args": dict(task_args)}
+    for run in runs:
+        user = {"task": task, "method": run.method, "p": run.p, "seed": run.seed, "task_args": dict(task_args)}
         if steps is not None:
             user["steps"] = steps
         cfg = resolve(getattr(built, "train_defaults", {}), user, list(overrides))
-        budgets[run_folder(out, label, seed)] = cfg.steps
+        budgets[run] = cfg.steps
         devices.add(cfg.learner_device)
         if cfg.task_args != dict(task_args):
             make_task(task, **cfg.task_args)
@@ -119,48 +153,44 @@ def run_sweep(task: str, methods: str, seeds: int, steps: int | None, out: Path,
     with lock:
         if is_fresh(out):
             write_marker(out, "sweep")
-        return _run(task, runs, steps, out, jobs, overrides, task_args, threshold, backend, ray_address,
-                    budgets, progress_every, lambda: atomic_write_json(spec_path, spec),
-                    gpus=1 if "cuda" in devices else 0)
+        sweep = _Sweep(task, runs, steps, out, tuple(overrides), tuple(tuple(kv) for kv in task_args), budgets)
+        return _run(sweep, jobs, threshold, backend, ray_address, progress_every,
+                    lambda: atomic_write_json(spec_path, spec), gpus=1 if "cuda" in devices else 0)
 
 
-def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, overrides, task_args,
-         threshold: float | None, backend: str, ray_address: str | None, budgets: dict[Path, int],
-         progress_every: float, write_spec, gpus: float = 0) -> Path:
+def _run(sweep: _Sweep, jobs: int | None, threshold: float | None, backend: str, ray_address: str | None,
+         progress_every: float, write_spec: Callable[[], None], gpus: float = 0) -> Path:
     """The sweep's runs; ``write_spec()`` once the backend is ready (a cluster refused leaves no
     spec behind that would hold the folder to this sweep)."""
     from edison.report import write_report
 
-    todo = [(r, run_folder(out, r[0], r[3])) for r in runs]
-    todo = [(r, f) for r, f in todo if not (f / "summary.json").is_file()]
+    out, runs = sweep.out, sweep.runs
+    todo = [(r, sweep.run_ref(r)) for r in runs if not (sweep.folder(r) / "summary.json").is_file()]
     if backend == "ray":
         jobs = max(len(todo), 1)  # all submitted; the cluster runs as many at once as it has CPUs
         where = "on Ray"
     else:
         jobs = jobs or os.cpu_count() or 1
         where = f"{jobs} in parallel"
-    print(f"sweep {task}: {len(runs)} runs, {len(runs) - len(todo)} already finished, {where}", flush=True)
+    print(f"sweep {sweep.task}: {len(runs)} runs, {len(runs) - len(todo)} already finished, {where}", flush=True)
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     failures = []
 
-    def one(r, run: RunRef) -> tuple[str, int | None, float]:
-        label, name, p, seed = r
+    def one(r: SweepRun, run: RunRef) -> tuple[str, int | None, float]:
         folder = run.folder
         folder.parent.mkdir(parents=True, exist_ok=True)
         t0 = time.time()
-        log_path = folder.parent / f"seed{seed}.log"
+        log_path = folder.parent / f"seed{r.seed}.log"
         if backend == "ray":
-            args = _train_args(task, name, p, seed, steps, folder, "{RUN}", list(overrides), list(task_args))
-            ref = remote.submit(args, folder)
+            ref = remote.submit(sweep.train_args(r, "{RUN}"), folder)
             if ref is None:  # the sweep was interrupted before this run started
                 return run.key, None, 0.0
             rc, output = remote.wait(ref, folder)
             with open(log_path, "a") as log:
                 log.write(output)
         else:
-            args = _train_args(task, name, p, seed, steps, folder, str(folder), list(overrides), list(task_args))
             with open(log_path, "a") as log:
-                proc = procs.start(args, log, env, run=run)
+                proc = procs.start(sweep.train_args(r, str(folder)), log, env, run=run)
                 if proc is None:  # the sweep was interrupted before this run started
                     return run.key, None, 0.0
                 rc = procs.wait(proc)
@@ -174,8 +204,7 @@ def _run(task: str, runs: list, steps: int | None, out: Path, jobs: int | None, 
 
             remote = RemoteRuns(ray_address, gpus=gpus)
         write_spec()
-        refs = [(r, RunRef(f"{r[0]}/seed{r[3]}", f, budgets[f])) for r, f in todo]
-        ref_of = {pool.submit(one, r, ref): ref for r, ref in refs}
+        ref_of = {pool.submit(one, r, ref): ref for r, ref in todo}
         pending, finished = set(ref_of), 0
         try:
             while pending:
