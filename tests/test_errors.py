@@ -160,6 +160,26 @@ def test_ctrl_c_with_workers_is_one_message_naming_the_folder(tmp_path):
     assert err.strip().splitlines() == [f"edison: interrupted; continue with `edison train --resume {out}`"], err
 
 
+def test_ctrl_c_while_the_libraries_load_is_one_line(tmp_path):
+    """A Ctrl-C in the seconds torch takes to load (before any command starts) ends in one line
+    and exit code 130, not a traceback through torch's import; nothing is written."""
+    out = tmp_path / "never"
+    # a real SIGINT, sent by the process to itself as the command starts importing what it needs
+    code = ("import os, signal, sys\n"
+            "class CtrlC:\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name == 'edison.config':\n"
+            "            os.kill(os.getpid(), signal.SIGINT)\n"
+            "sys.meta_path.insert(0, CtrlC())\n"
+            "from edison.cli import main\n"
+            f"sys.exit(main(['train', '--task', 'tetris', '--out', {str(out)!r}]))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=SRC),
+                       preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    assert r.returncode == 130, r.stderr
+    assert r.stderr == "edison: interrupted\n"
+    assert not out.exists()
+
+
 def test_sigterm_stops_a_run_with_workers_as_ctrl_c_does(tmp_path):
     """``kill`` (or a batch scheduler) sends the driver alone a SIGTERM, here with SIGINT ignored
     as in a background job: the run stops as on a Ctrl-C, stops its workers and frees its folder."""

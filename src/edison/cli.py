@@ -383,6 +383,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    try:
+        return _command(args)
+    except KeyboardInterrupt:  # while the libraries load (torch takes seconds): nothing started yet
+        print("edison: interrupted", file=sys.stderr)
+        return 130
+
+
+def _command(args: argparse.Namespace) -> int:
+    """Run the parsed command; its known errors become one ``edison: error:`` line and an exit code."""
     from edison.config import ConfigError
     from edison.core.checkpoint import CheckpointError, OutputError
     from edison.core.task import DesignError
