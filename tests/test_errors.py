@@ -180,6 +180,31 @@ def test_ctrl_c_while_the_libraries_load_is_one_line(tmp_path):
     assert not out.exists()
 
 
+def test_a_ctrl_c_python_drops_while_a_run_is_set_up_still_stops_it(tmp_path):
+    """Python drops a KeyboardInterrupt raised in a finalizer ("Exception ignored in ..."). One
+    that comes while the run is being set up (before it trains) still stops it, at once."""
+    out = tmp_path / "run"
+    # a real SIGINT, taken by the handler inside an object's __del__ as the command loads its trainer
+    code = ("import os, signal, sys\n"
+            "class Finalized:\n"
+            "    def __del__(self):\n"
+            "        os.kill(os.getpid(), signal.SIGINT)\n"
+            "        sum(range(100_000))\n"
+            "class CtrlC:\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name == 'edison.training':\n"
+            "            Finalized()\n"
+            "sys.meta_path.insert(0, CtrlC())\n"
+            "from edison.cli import main\n"
+            f"sys.exit(main(['train', '--task', 'tetris', '--steps', '1000', '--quiet', '--out', {str(out)!r},"
+            f" *{TINY!r}]))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=SRC),
+                       preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    assert r.returncode == 130, r.stdout + r.stderr
+    assert r.stderr.strip().splitlines()[-1] == f"edison: interrupted; continue with `edison train --resume {out}`"
+    assert not (out / "summary.json").exists()
+
+
 def test_sigterm_stops_a_run_with_workers_as_ctrl_c_does(tmp_path):
     """``kill`` (or a batch scheduler) sends the driver alone a SIGTERM, here with SIGINT ignored
     as in a background job: the run stops as on a Ctrl-C, stops its workers and frees its folder."""

@@ -396,10 +396,14 @@ def _command(args: argparse.Namespace) -> int:
     from edison.core.checkpoint import CheckpointError, OutputError
     from edison.core.task import DesignError
     from edison.core.workers import WorkerError
+    from edison.core import interrupt
     from edison.sweep import SweepFailed
 
     try:
-        return int(args.fn(args) or 0)
+        # Remembered from the command's start, not only once a run trains: a Ctrl-C that Python
+        # drops in a finalizer while the run is set up (its workers starting) still stops it.
+        with interrupt.remembered():
+            return int(args.fn(args) or 0)
     except (UsageError, ConfigError, CheckpointError, DesignError, ValueError) as e:
         print(f"edison: error: {e}", file=sys.stderr)
         return EXIT_USAGE
