@@ -393,10 +393,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _command(args: argparse.Namespace) -> int:
     """Run the parsed command; its known errors become one ``edison: error:`` line and an exit code."""
     from edison.config import ConfigError
+    from edison.core import interrupt
     from edison.core.checkpoint import CheckpointError, OutputError
     from edison.core.task import DesignError
     from edison.core.workers import WorkerError
-    from edison.core import interrupt
     from edison.sweep import SweepFailed
 
     try:
