@@ -22,6 +22,18 @@ def processes_naming(text: str) -> list[int]:
     return out
 
 
+def as_in_a_terminal() -> None:
+    """``preexec_fn`` for a command that is to see a Ctrl-C: SIGINT at its default, as under a
+    terminal, even where the tests run as a background job (which a shell starts with SIGINT
+    ignored, inherited by every child)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def as_in_a_background_job() -> None:
+    """``preexec_fn`` for a command started as a shell's background job: SIGINT ignored."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def signalled(cmd: list[str], ready: Callable[[], bool], send: Callable[[subprocess.Popen], None], *,
               settle: float = 0.0, timeout: float = 240, leftovers: str | None = None,
               **popen: Any) -> tuple[int, str, str]:

@@ -21,7 +21,7 @@ import torch
 from edison.cli import main
 from edison.core.checkpoint import list_checkpoints
 from edison.core.trainer import TIMING_COLUMNS
-from interrupt import signalled
+from interrupt import as_in_a_background_job, as_in_a_terminal, signalled
 
 TINY = ["--set", "batch_size=500", "--set", "minibatch=250", "--set", "epochs=1", "--set", "hidden=[16,16]",
         "--set", "eval_episodes=1", "--set", "top_k=2", "--set", "num_envs=4", "--set", "checkpoint_every=1",
@@ -153,7 +153,7 @@ def test_ctrl_c_with_workers_is_one_message_naming_the_folder(tmp_path):
     rc, _, err = signalled(cmd, lambda: bool(list_checkpoints(out)),  # the workers are collecting
                            lambda proc: os.killpg(proc.pid, signal.SIGINT), settle=1.0,
                            env=dict(os.environ, PYTHONPATH=SRC),
-                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                           preexec_fn=as_in_a_terminal)
     time.sleep(0.5)  # worker processes, if any outlived the driver, have written what they would
     assert rc == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
@@ -174,7 +174,7 @@ def test_ctrl_c_while_the_libraries_load_is_one_line(tmp_path):
             "from edison.cli import main\n"
             f"sys.exit(main(['train', '--task', 'tetris', '--out', {str(out)!r}]))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=SRC),
-                       preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                       preexec_fn=as_in_a_terminal)
     assert r.returncode == 130, r.stderr
     assert r.stderr == "edison: interrupted\n"
     assert not out.exists()
@@ -199,7 +199,7 @@ def test_a_ctrl_c_python_drops_while_a_run_is_set_up_still_stops_it(tmp_path):
             f"sys.exit(main(['train', '--task', 'tetris', '--steps', '1000', '--quiet', '--out', {str(out)!r},"
             f" *{TINY!r}]))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=SRC),
-                       preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                       preexec_fn=as_in_a_terminal)
     assert r.returncode == 130, r.stdout + r.stderr
     assert r.stderr.strip().splitlines()[-1] == f"edison: interrupted; continue with `edison train --resume {out}`"
     assert not (out / "summary.json").exists()
@@ -215,7 +215,7 @@ def test_sigterm_stops_a_run_with_workers_as_ctrl_c_does(tmp_path):
     rc, _, err = signalled(cmd, lambda: bool(list_checkpoints(out)),
                            lambda proc: (driver.append(proc.pid), os.kill(proc.pid, signal.SIGTERM)), settle=1.0,
                            env=dict(os.environ, PYTHONPATH=SRC),
-                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+                           preexec_fn=as_in_a_background_job)
     assert rc == 130, err
     assert err.strip().splitlines() == [f"edison: interrupted; continue with `edison train --resume {out}`"], err
     from edison.core.runfolder import lock_folder
@@ -242,7 +242,7 @@ def test_kill_stops_a_sweep_in_the_background_its_runs_once_each_and_starts_no_m
     rc, stdout, stderr = signalled(cmd, lambda: all(list_checkpoints(r) for r in runs[:2]),  # no run outlives it
                                    lambda proc: os.kill(proc.pid, signal.SIGTERM), leftovers=str(out),
                                    env=dict(os.environ, PYTHONPATH=SRC),
-                                   preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+                                   preexec_fn=as_in_a_background_job)
     assert rc == 130, (stdout, stderr)
     assert "interrupted: stopping 2 running runs" in stdout, stdout
     assert stderr.strip().splitlines()[-1] == "edison: interrupted; run the same sweep command to continue it", stderr

@@ -305,7 +305,7 @@ def test_ctrl_c_stops_the_grids_running_runs_once_each_and_starts_no_more(tmp_pa
     import signal
     import sys
 
-    from interrupt import signalled
+    from interrupt import as_in_a_terminal, signalled
 
     from edison.core.checkpoint import list_checkpoints
 
@@ -317,8 +317,7 @@ def test_ctrl_c_stops_the_grids_running_runs_once_each_and_starts_no_more(tmp_pa
                              # what the terminal sends: the runs are in groups of their own
                              lambda runner: os.killpg(runner.pid, signal.SIGINT),
                              leftovers=str(scratch),  # no run goes on training after the grid stopped
-                             # SIGINT as under a terminal, even where these tests run as a background job
-                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                             preexec_fn=as_in_a_terminal)
     assert rc == 130, out + err
     assert "interrupted: stopping 2 running runs" in out and out.rstrip().endswith("grid interrupted"), out
     assert not cells[2].scratch_dir(scratch).exists(), "the waiting run never started"

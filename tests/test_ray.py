@@ -167,7 +167,7 @@ def test_an_unreachable_cluster_is_a_clear_error(tmp_path):
 def test_ctrl_c_on_a_ray_sweep_stops_its_runs_and_brings_their_folders_back(cluster, tmp_path):
     """Ctrl-C on a sweep whose runs are on the cluster: each running run is stopped once (it can
     resume), its folder comes back here with the checkpoints it had, the waiting run never runs."""
-    from interrupt import processes_naming, signalled
+    from interrupt import as_in_a_terminal, processes_naming, signalled
 
     from edison.core.checkpoint import list_checkpoints
 
@@ -181,8 +181,7 @@ def test_ctrl_c_on_a_ray_sweep_stops_its_runs_and_brings_their_folders_back(clus
 
     rc, stdout, stderr = signalled(cmd, two_trained, lambda proc: os.killpg(proc.pid, signal.SIGINT),
                                    leftovers="edison-run-",  # no run goes on training on the cluster
-                                   # SIGINT as under a terminal, even where these tests run as a background job
-                                   preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                                   preexec_fn=as_in_a_terminal)
     assert rc == 130, (stdout, stderr)
     assert "interrupted: stopping 3 runs on Ray" in stdout, stdout
     assert stderr.strip().splitlines()[-1] == "edison: interrupted; run the same sweep command to continue it", stderr
