@@ -109,6 +109,63 @@ def test_a_killed_worker_is_replaced_and_its_shard_collected_again(tmp_path, cap
         sampler.close()
 
 
+def _sigint_of(pid: int) -> tuple[bool, bool]:
+    """Whether process ``pid`` ignores SIGINT and whether its main thread blocks it (``/proc``)."""
+    status = dict(line.split(":", 1) for line in open(f"/proc/{pid}/status") if ":" in line)
+    bit = 1 << (signal.SIGINT - 1)
+    return bool(int(status["SigIgn"], 16) & bit), bool(int(status["SigBlk"], 16) & bit)
+
+
+@pytest.fixture
+def spawned(monkeypatch):
+    """Runs ``hooks["before"]()`` as each spawned worker process is about to be started and
+    ``hooks["after"](popen)`` just after, with SIGINT's Python handler as under a terminal;
+    yields the hooks and the list of the processes started."""
+    from multiprocessing.context import SpawnProcess
+
+    started, original = [], SpawnProcess._Popen
+    hooks = {"before": lambda: None, "after": lambda popen: None}
+
+    def popen(process_obj):
+        hooks["before"]()
+        out = original(process_obj)
+        started.append(process_obj)
+        hooks["after"](out)
+        return out
+
+    monkeypatch.setattr(SpawnProcess, "_Popen", staticmethod(popen))
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as under a terminal
+    try:
+        yield hooks, started
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_a_worker_ignores_a_ctrl_c_from_its_first_instant_and_leaves_it_unblocked(spawned):
+    hooks, started = spawned
+    hooks["after"] = lambda popen: os.kill(popen.pid, signal.SIGINT)  # while its interpreter starts
+    sampler = ProcessSampler(WorkerSettings.of(cfg(workers=2)), 2)
+    try:
+        assert [p.pid for p in started] == sampler.pids()
+        for pid in sampler.pids():  # both survived their Ctrl-C, and ignore SIGINT without blocking it
+            assert _sigint_of(pid) == (True, False)
+        assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, [])  # the driver's mask as it was
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        sampler.close()
+
+
+def test_a_ctrl_c_while_a_worker_process_starts_stops_the_sampler_and_that_worker(spawned):
+    hooks, started = spawned
+    hooks["before"] = lambda: os.kill(os.getpid(), signal.SIGINT)  # a Ctrl-C as the first worker starts
+    with pytest.raises(KeyboardInterrupt):
+        ProcessSampler(WorkerSettings.of(cfg(workers=2)), 2)
+    assert len(started) == 1  # the second worker was never started
+    assert not started[0].is_alive()  # stopped by close() (told to, or killed while it still starts up)
+    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 def test_a_worker_that_cannot_start_says_why():
     settings = WorkerSettings.of(cfg(workers=2))
     settings.task = "no-such-task"

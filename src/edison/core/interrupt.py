@@ -19,7 +19,7 @@ import signal
 import sys
 import threading
 from contextlib import contextmanager
-from typing import Iterator
+from typing import Any, Iterator
 
 _pending = False  # a Ctrl-C arrived while remembered() was active
 _installed = False  # remembered() is active
@@ -87,3 +87,42 @@ def remembered() -> Iterator[None]:
             signal.signal(signal.SIGINT, previous)
         if catch_term:
             signal.signal(signal.SIGTERM, term)
+
+
+@contextmanager
+def held() -> Iterator[None]:
+    """Hold SIGINT back while the block runs, then act on a Ctrl-C that arrived meanwhile as
+    SIGINT's handler would have (for Python's, ``KeyboardInterrupt`` as the block ends).
+
+    For a block that starts a process: SIGINT is blocked in this thread, and a process started
+    here inherits the blocked mask, so a Ctrl-C (which reaches the whole process group) waits
+    until that process has set its own disposition (:func:`unblock_ignored` drops it there). In
+    the block SIGINT's Python handler only records it: a ``KeyboardInterrupt`` raised half way
+    through starting a process would leave that process running unrecorded. Outside the main
+    thread, or where SIGINT is ignored, the block just runs."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGINT)
+    if previous == signal.SIG_IGN:
+        yield
+        return
+    arrived: list[Any] = []
+    if callable(previous):
+        signal.signal(signal.SIGINT, lambda signum, frame: arrived.append(frame))
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a pending SIGINT is delivered now
+        if callable(previous):
+            signal.signal(signal.SIGINT, previous)  # runs the recording handler first, if it is due
+            if arrived:
+                previous(signal.SIGINT, arrived[0])
+
+
+def unblock_ignored() -> None:
+    """In a process started inside :func:`held`: ignore SIGINT, dropping one that waits, and
+    unblock it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})

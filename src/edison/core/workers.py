@@ -35,8 +35,8 @@ import copy
 import logging
 import multiprocessing as mp
 import pickle
-import signal
 import traceback
+from multiprocessing import resource_tracker
 from dataclasses import dataclass, fields, replace
 from typing import Any, Callable, Sequence
 
@@ -271,7 +271,7 @@ def _snapshot(request: bytes) -> Snapshot:
 
 def _process_main(conn, settings: WorkerSettings, index: int) -> None:
     """A worker process: build once, then answer collect requests until told to stop."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle: it stops the workers
+    interrupt.unblock_ignored()  # Ctrl-C is the driver's to handle: it stops the workers
     torch.set_num_threads(1)
     try:
         worker = RolloutWorker(settings, index)
@@ -332,19 +332,17 @@ class ProcessSampler(Sampler):
         parent, child = self._ctx.Pipe()
         p = self._ctx.Process(target=_process_main, args=(child, self.settings, w), daemon=True,
                               name=f"edison-rollout-{w}")
-        # The new interpreter inherits an ignored SIGINT, so a Ctrl-C (which reaches the whole process
-        # group) cannot interrupt it even while it starts up; the driver stops its workers itself.
-        try:
-            previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-        except ValueError:  # not the main thread: signals are not this thread's to change
-            previous = None
-        try:
+        # The new interpreter starts with SIGINT blocked and ignores it before unblocking it, so a
+        # Ctrl-C (which reaches the whole process group) cannot interrupt it even while it starts
+        # up; the driver stops its workers itself. One that reaches the driver meanwhile is raised
+        # here once the worker is recorded, for close() to stop.
+        # (The first start of a spawned process also starts multiprocessing's resource tracker,
+        # which unblocks SIGINT after it: started here first, it is left running for the next.)
+        resource_tracker.ensure_running()
+        with interrupt.held():
             p.start()
-        finally:
-            if previous is not None:
-                signal.signal(signal.SIGINT, previous)
-        child.close()
-        self._procs[w], self._conns[w] = p, parent
+            child.close()
+            self._procs[w], self._conns[w] = p, parent
 
     def _wait_ready(self, w: int) -> None:
         status, payload = self._recv(w)
