@@ -180,6 +180,28 @@ def test_ctrl_c_while_the_libraries_load_is_one_line(tmp_path):
     assert not out.exists()
 
 
+def test_a_ctrl_c_inside_code_run_from_a_string_still_exits_130(tmp_path):
+    """CPython flags a KeyboardInterrupt that ends code run from a string (``exec`` of source, as
+    dataclasses and namedtuples build their methods while modules load) and, under ``python -m``
+    (how sweeps and grids start their runs), ends the process by SIGINT after its exit code
+    was chosen, even when the interrupt was handled: exit -2 to ``subprocess``, not 130."""
+    out = tmp_path / "never"
+    (tmp_path / "ctrl_c_in_exec.py").write_text(
+        "import os, signal, sys\n"
+        "class CtrlC:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name == 'edison.config':  # a real SIGINT, taken inside code exec'd from source\n"
+        "            exec('os.kill(os.getpid(), signal.SIGINT)\\nsum(range(100_000))', {'os': os, 'signal': signal})\n"
+        "sys.meta_path.insert(0, CtrlC())\n"
+        "from edison.cli import main\n"
+        f"sys.exit(main(['train', '--task', 'tetris', '--out', {str(out)!r}]))\n")
+    r = subprocess.run([sys.executable, "-m", "ctrl_c_in_exec"], capture_output=True, text=True, cwd=tmp_path,
+                       env=dict(os.environ, PYTHONPATH=f"{tmp_path}{os.pathsep}{SRC}"), preexec_fn=as_in_a_terminal)
+    assert r.returncode == 130, r.stderr
+    assert r.stderr == "edison: interrupted\n"
+    assert not out.exists()
+
+
 def test_a_ctrl_c_python_drops_while_a_run_is_set_up_still_stops_it(tmp_path):
     """Python drops a KeyboardInterrupt raised in a finalizer ("Exception ignored in ..."). One
     that comes while the run is being set up (before it trains) still stops it, at once."""

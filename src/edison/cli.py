@@ -384,10 +384,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return _command(args)
+        code = _command(args)
     except KeyboardInterrupt:  # while the libraries load (torch takes seconds): nothing started yet
         print("edison: interrupted", file=sys.stderr)
-        return 130
+        code = 130
+    # A KeyboardInterrupt that ended code run from a string (exec of source: dataclasses and
+    # namedtuples build their methods so as modules load) leaves CPython a flag, even once it is
+    # handled, and under `python -m` (how sweeps and grids start runs) the process then ends by
+    # SIGINT instead of with this code. Every exec of a string clears the flag first.
+    exec("")
+    return code
 
 
 def _command(args: argparse.Namespace) -> int:
