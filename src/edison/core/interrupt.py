@@ -11,6 +11,9 @@ again; so one Ctrl-C always stops the run, with the same ``KeyboardInterrupt`` a
 A SIGTERM (what ``kill``, a batch scheduler or the experiment runner sends) stops the run the same
 way, where nothing else handles it: without this it would end the process at once, between a
 checkpoint and the next, with the worker processes and the run folder's lock left to chance.
+
+:func:`held` keeps a Ctrl-C back while a worker process is started (which must begin with SIGINT
+neither caught nor lost) and acts on it once the start is done.
 """
 
 from __future__ import annotations
