@@ -13,9 +13,10 @@ A run that another experiment has already finished with the same settings (task,
 overrides, seed, budget) is copied from there, not trained again: the ablations' edison, p = 0.5,
 p = 1 (transform2act) and p = 0 (exploit) arms on the block tasks are the block grid's runs.
 ``--commit`` commits each finished run's artifacts as soon as it finishes. ``--dry-run`` lists
-the grid; ``--report-only`` rebuilds the report from what has finished. Ctrl-C (or ``kill``)
-stops the grid: the running runs stop as on a Ctrl-C (resumable from their last checkpoints)
-and the waiting ones do not start. ``--learner-device cuda`` runs the PPO updates of the runs it
+the grid (finished, to copy from another experiment, to run) and trains nothing;
+``--report-only`` rebuilds the report from what has finished. Ctrl-C (or ``kill``) stops the
+grid: the running runs stop as on a Ctrl-C (resumable from their last checkpoints) and the
+waiting ones do not start. ``--learner-device cuda`` runs the PPO updates of the runs it
 starts or resumes on a GPU (no setting of a run changes, so finished runs still count).
 """
 
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -135,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
                          "cpu, a resumed run's own); rollouts sample on the CPU cores either way")
     ap.add_argument("--progress-every", type=float, default=600.0, metavar="SECONDS",
                     help="seconds between progress lines while runs train (default 600)")
-    ap.add_argument("--dry-run", action="store_true", help="list the grid and what is finished, train nothing")
+    ap.add_argument("--dry-run", action="store_true", help="list the grid: what is finished, what is copied from another experiment, what is left to run; train nothing")
     ap.add_argument("--report-only", action="store_true", help="rebuild the report from finished runs")
     args = ap.parse_args(argv)
     if args.seeds is not None and args.seeds < 1:
@@ -166,27 +168,35 @@ def main(argv: list[str] | None = None) -> int:
         # A view of the main comparison: its runs are trained (and found) there.
         source = (args.results.parent / "main") if args.results else RESULTS / "main"
     scratch = args.scratch or Path("runs") / "paper" / ("main" if exp.name == "ptime" else exp.name)
+    # A run another experiment has finished with the same settings is copied, not redone
+    # (e.g. the block tasks' edison and fixed:0.5 runs in the ablations and the p sweep).
+    everything = experiments()
+    shared = [(everything[name], source.parent / name) for name in everything
+              if name not in (exp.name, "ptime")]
     if args.dry_run:
-        from edison.experiments import is_finished
+        from edison.experiments import is_finished, shared_run
 
+        counts = {"finished": 0, "to copy": 0, "to run": 0, "other": 0}
+        train_steps = 0
         for c in exp.cells:
-            status, why = "to run  ", ""
+            status, why = "to run", ""
             try:
                 if is_finished(c, source):
                     status = "finished"
+                elif (copy_from := shared_run(c, shared)) is not None:
+                    status, why = "to copy", f"  (the same run as {os.path.relpath(copy_from, source.parent)})"
             except ValueError as err:  # the folder holds another run (e.g. from an older version)
-                status, why = "other   ", f"  ({err})"
-            print(f"{status}  {c.key}  {c.steps:,} steps"
+                status, why = "other", f"  ({err})"
+            counts[status] += 1
+            train_steps += c.steps if status == "to run" else 0
+            print(f"{status:<8}  {c.key}  {c.steps:,} steps"
                   + (f"  --set {' '.join(c.arm.sets)}" if c.arm.sets else "") + why)
-        print(f"{len(exp.cells)} runs, {exp.total_steps():,} env steps")
+        print(f"{len(exp.cells)} runs, {exp.total_steps():,} env steps: "
+              + ", ".join(f"{n} {k}" for k, n in counts.items() if n)
+              + f" ({train_steps:,} env steps to train)")
         return 0
     failed = []
     if not args.report_only:
-        # A run another experiment has finished with the same settings is copied, not redone
-        # (e.g. the block tasks' edison and fixed:0.5 runs in the ablations and the p sweep).
-        everything = experiments()
-        shared = [(everything[name], source.parent / name) for name in everything
-                  if name not in (exp.name, "ptime")]
         try:
             failed = run_experiment(exp, source, scratch, jobs=args.jobs, commit=args.commit, shared=shared,
                                     progress_every=args.progress_every, learner_device=args.learner_device)

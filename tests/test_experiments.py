@@ -230,6 +230,19 @@ def test_a_run_another_grid_has_finished_is_copied_not_retrained(tmp_path):
     assert reeval == 0
 
 
+def test_a_dry_run_tells_the_runs_to_copy_from_the_runs_to_train(tmp_path, capsys):
+    # The main comparison's committed Swimmer edison seed 0 is also the p sweep's.
+    committed = ROOT / "benchmarks" / "results" / "paper" / "main" / "swimmer" / "runs" / "edison" / "seed0"
+    shutil.copytree(committed, tmp_path / "main" / "swimmer" / "runs" / "edison" / "seed0")
+    assert _paper().main(["psweep", "--tasks", "swimmer", "--dry-run", "--results", str(tmp_path / "psweep"),
+                          "--scratch", str(tmp_path / "s")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "to copy   swimmer/edison/seed0  2,000,000 steps  (the same run as main/swimmer/runs/edison/seed0)" in lines
+    assert sum(line.startswith("to run    swimmer/") for line in lines) == 12 * 3 - 1
+    assert lines[-1] == "36 runs, 72,000,000 env steps: 1 to copy, 35 to run (70,000,000 env steps to train)"
+    assert not (tmp_path / "psweep").exists() and not (tmp_path / "s").exists()
+
+
 def test_p_sweep_report_draws_the_fixed_p_runs_against_p_beside_the_bandit(tmp_path):
     cells = tuple(Cell("tetris", Arm(m, m), 0, 1000) for m in ("fixed:0.2", "fixed:0.8", "edison"))
     exp = Experiment("sweep", "Sweep", "", cells, reference="edison", p_sweep=True)

@@ -302,7 +302,7 @@ def core_groups(cores: Sequence[int], jobs: int) -> list[tuple[int, ...]] | None
     return out
 
 
-def _shared_run(cell: Cell, shared: Sequence[tuple[Experiment, Path]]) -> Path | None:
+def shared_run(cell: Cell, shared: Sequence[tuple[Experiment, Path]]) -> Path | None:
     """The artifacts of a finished run of another grid that is this very run, if any."""
     for other, folder in shared:
         for c in other.cells:
@@ -337,7 +337,7 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
     for c in exp.cells:
         if is_finished(c, results):
             continue
-        source = _shared_run(c, shared)
+        source = shared_run(c, shared)
         if source is None:
             todo.append(c)
             continue
