@@ -23,7 +23,8 @@ COLUMNS = ["iteration", "env_steps", "wall_s", "env_steps_per_s", "train_return"
 
 
 def make_run(root: Path, label: str, seed: int, eval_returns, *, steps_per_row=1000,
-             finished=True, picture=True, extra=None, summary_extra=None, method=None) -> Path:
+             finished=True, picture=True, extra=None, summary_extra=None, method=None,
+             config_extra=None) -> Path:
     """A fake run folder at root/runs/<label>/seed<seed>/ with real CSV/JSON/PNG files.
 
     ``eval_returns``: one value per row, None for an empty cell.
@@ -33,7 +34,7 @@ def make_run(root: Path, label: str, seed: int, eval_returns, *, steps_per_row=1
     method = method or label.split(":")[0]
     p = float(label.split(":")[1]) if ":" in label else None
     (d / "config.json").write_text(json.dumps(
-        {"task": "blocks", "method": method, "p": p, "seed": seed, "steps": 10000}))
+        {"task": "blocks", "method": method, "p": p, "seed": seed, "steps": 10000, **(config_extra or {})}))
     extra = extra or {}
     header = COLUMNS + list(extra)
     n = len(eval_returns)
@@ -172,10 +173,11 @@ def build_sweep(root: Path) -> Path:
     # edison: 3 finished seeds, final eval 4, 6, 8; threshold 5 reached at 3000, 2000, never
     make_run(sweep, "edison", 0, [1.0, None, 5.5, None, 4.0],
              extra={"eval_heldout_targets": [0.5, None, 1.0, None, 2.0]},
-             summary_extra={"eval_heldout_targets": 2.0, "best_design": "3 blocks | tower"})
+             summary_extra={"eval_heldout_targets": 2.0, "best_design": "3 blocks | tower"},
+             config_extra={"workers": 2, "torch_threads": 2})
     make_run(sweep, "edison", 1, [2.0, 6.0, 6.0, 6.0, 6.0],
              extra={"eval_heldout_targets": [0.5, 1.0, 1.0, 1.0, 4.0]},
-             summary_extra={"eval_heldout_targets": 4.0})
+             summary_extra={"eval_heldout_targets": 4.0}, config_extra={"workers": 1, "torch_threads": 1})
     make_run(sweep, "edison", 2, [1.0, 2.0, 3.0, 4.0, 4.9],
              extra={"eval_heldout_targets": [0.0, 0.0, 0.0, 0.0, 0.0]},
              summary_extra={"eval_heldout_targets": 0.0})
@@ -231,6 +233,8 @@ def test_write_report(tmp_path):
     assert "| 0 | finished |" in seed_lines[0] and "| 3000 |" in seed_lines[0]
     assert "not reached" in seed_lines[2]
     assert "3 blocks \\| tower" in seed_lines[0]
+    # the cores a run used, which its config records: runs with other counts are other runs
+    assert "| 2 × 2 |" in seed_lines[0] and "| 1 × 1 |" in seed_lines[1] and "| – |" in seed_lines[2]
     assert any(l.startswith("| exploit | 0 | unfinished |") for l in per_seed)
 
     # images embedded with relative paths, and valid

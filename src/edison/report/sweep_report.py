@@ -270,6 +270,11 @@ def write_report(sweep_dir: str | Path, threshold: float | None = None) -> Path:
     if threshold is not None:
         seed_header.append(f"env steps to ≥ {fmt(threshold)}")
     seed_header += ["env steps", "wall_s"]
+    # A run is a function of its config, workers and torch threads included ("auto" sizes them to
+    # the cores the run was given), so the same seed with other counts is another run.
+    has_cores = any("workers" in r.config for runs in groups.values() for r in runs)
+    if has_cores:
+        seed_header.append("workers × torch threads")
     if has_design_text:
         seed_header.append("best design")
     seed_rows = []
@@ -282,6 +287,8 @@ def write_report(sweep_dir: str | Path, threshold: float | None = None) -> Path:
                 s = steps_to_threshold(r, threshold)
                 row.append(fmt_steps(s) if math.isfinite(s) else "not reached")
             row += [fmt_steps(r.final("env_steps")), fmt(_wall_s(r))]
+            if has_cores:
+                row.append(f"{r.config['workers']} × {r.config.get('torch_threads', 1)}" if "workers" in r.config else "–")
             if has_design_text:
                 row.append((r.summary or {}).get("best_design") or "")
             seed_rows.append(row)
