@@ -18,6 +18,11 @@ the grid (finished, to copy from another experiment, to run) and trains nothing;
 grid: the running runs stop as on a Ctrl-C (resumable from their last checkpoints) and the
 waiting ones do not start. ``--learner-device cuda`` runs the PPO updates of the runs it
 starts or resumes on a GPU (no setting of a run changes, so finished runs still count).
+
+``--jobs`` splits the cores among the runs going at once, and a robot run's ``auto`` workers and
+torch threads take its share: on two cores ``--jobs 2`` gives each run 1 × 1, ``--jobs 1`` 2 × 2.
+A run is a function of its config, those counts included, so to train a committed run again
+exactly, give it the share its ``config.json`` (and its report's per-seed table) records.
 """
 
 from __future__ import annotations
