@@ -142,7 +142,9 @@ def main(argv: list[str] | None = None) -> int:
                          "cpu, a resumed run's own); rollouts sample on the CPU cores either way")
     ap.add_argument("--progress-every", type=float, default=600.0, metavar="SECONDS",
                     help="seconds between progress lines while runs train (default 600)")
-    ap.add_argument("--dry-run", action="store_true", help="list the grid: what is finished, what is copied from another experiment, what is left to run; train nothing")
+    ap.add_argument("--dry-run", action="store_true",
+                    help="list the grid: what is finished, what is copied from another experiment, "
+                         "what is left to run; train nothing")
     ap.add_argument("--report-only", action="store_true", help="rebuild the report from finished runs")
     args = ap.parse_args(argv)
     if args.seeds is not None and args.seeds < 1:

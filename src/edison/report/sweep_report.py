@@ -288,7 +288,8 @@ def write_report(sweep_dir: str | Path, threshold: float | None = None) -> Path:
                 row.append(fmt_steps(s) if math.isfinite(s) else "not reached")
             row += [fmt_steps(r.final("env_steps")), fmt(_wall_s(r))]
             if has_cores:
-                row.append(f"{r.config['workers']} × {r.config.get('torch_threads', 1)}" if "workers" in r.config else "–")
+                cores = r.config.get("workers"), r.config.get("torch_threads", 1)
+                row.append("–" if cores[0] is None else f"{cores[0]} × {cores[1]}")
             if has_design_text:
                 row.append((r.summary or {}).get("best_design") or "")
             seed_rows.append(row)
