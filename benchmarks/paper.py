@@ -181,17 +181,16 @@ def main(argv: list[str] | None = None) -> int:
     shared = [(everything[name], source.parent / name) for name in everything
               if name not in (exp.name, "ptime")]
     if args.dry_run:
-        from edison.experiments import is_finished, shared_run
+        from edison.experiments import cell_status
 
         counts = {"finished": 0, "to copy": 0, "to run": 0, "other": 0}
         train_steps = 0
         for c in exp.cells:
-            status, why = "to run", ""
+            why = ""
             try:
-                if is_finished(c, source):
-                    status = "finished"
-                elif (copy_from := shared_run(c, shared)) is not None:
-                    status, why = "to copy", f"  (the same run as {os.path.relpath(copy_from, source.parent)})"
+                status, copy_from = cell_status(c, source, shared)
+                if copy_from is not None:
+                    why = f"  (the same run as {os.path.relpath(copy_from, source.parent)})"
             except ValueError as err:  # the folder holds another run (e.g. from an older version)
                 status, why = "other", f"  ({err})"
             counts[status] += 1

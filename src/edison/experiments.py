@@ -316,6 +316,16 @@ def shared_run(cell: Cell, shared: Sequence[tuple[Experiment, Path]]) -> Path | 
     return None
 
 
+def cell_status(cell: Cell, results: Path, shared: Sequence[tuple[Experiment, Path]] = ()) -> tuple[str, Path | None]:
+    """``("finished", None)`` when the cell's artifacts are in ``results``, ``("to copy", folder)``
+    when another grid in ``shared`` has finished this very run in ``folder``, else
+    ``("to run", None)``. ValueError when ``results`` holds another run in the cell's place."""
+    if is_finished(cell, results):
+        return "finished", None
+    source = shared_run(cell, shared)
+    return ("to run", None) if source is None else ("to copy", source)
+
+
 def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2, commit: bool = False,
                    log: Callable[[str], None] = print, python: str = sys.executable,
                    shared: Sequence[tuple[Experiment, Path]] = (), progress_every: float = 600.0,
@@ -335,11 +345,10 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
         raise ValueError(f"progress_every must be > 0 seconds (got {progress_every})")
     todo = []
     for c in exp.cells:
-        if is_finished(c, results):
-            continue
-        source = shared_run(c, shared)
-        if source is None:
-            todo.append(c)
+        status, source = cell_status(c, results, shared)
+        if status != "to copy":
+            if status == "to run":
+                todo.append(c)
             continue
         dest = copy_artifacts(source, c.result_dir(results))
         where = os.path.relpath(source, results.parent)
