@@ -14,7 +14,10 @@ overrides, seed, budget) is copied from there, not trained again: the ablations'
 p = 1 (transform2act) and p = 0 (exploit) arms on the block tasks are the block grid's runs.
 ``--commit`` commits each finished run's artifacts as soon as it finishes. ``--dry-run`` lists
 the grid (finished, to copy from another experiment, to run) and trains nothing;
-``--report-only`` rebuilds the report from what has finished. Ctrl-C (or ``kill``) stops the
+``--report-only`` rebuilds the report from what has finished. ``--tasks`` and ``--methods``
+choose which of the grid's runs to train (or list); the report always covers the whole grid
+(all its tasks and methods, with the ``--seeds`` and ``--steps`` given), so training a part of
+it never drops the other parts' results from the report. Ctrl-C (or ``kill``) stops the
 grid: the running runs stop as on a Ctrl-C (resumable from their last checkpoints) and the
 waiting ones do not start. ``--learner-device cuda`` runs the PPO updates of the runs it
 starts or resumes on a GPU (no setting of a run changes, so finished runs still count).
@@ -106,13 +109,14 @@ def experiments(seeds: int | None = None, steps: int | None = None, tasks: list[
 
 
 def grid_command(args: argparse.Namespace, out: Path) -> str:
-    """The command that trains this grid, as a report quotes it: the options that choose the
-    grid (experiment, seeds, steps, tasks, methods) and a results folder other than the default
-    (relative to the repository where it lies inside it). Where checkpoints go, how many runs
-    go at a time, where they update and whether runs are committed change no setting and no
-    machine's paths belong in a report, so they stay out."""
+    """The command that trains the grid a report covers, as the report quotes it: the options
+    that shape the grid (experiment, seeds, steps) and a results folder other than the default
+    (relative to the repository where it lies inside it). ``--tasks`` and ``--methods`` pick the
+    part of the grid to train, and the report covers all of it, so they stay out; so do where
+    checkpoints go, how many runs go at a time, where they update and whether runs are
+    committed, which change no setting (and no machine's paths belong in a report)."""
     parts = ["python", "benchmarks/paper.py", args.experiment]
-    for flag in ("seeds", "steps", "tasks", "methods"):
+    for flag in ("seeds", "steps"):
         if getattr(args, flag) is not None:
             parts += [f"--{flag}", str(getattr(args, flag))]
     if args.results is not None and out.resolve() != (RESULTS / args.experiment).resolve():
@@ -129,8 +133,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("experiment", choices=["main", "blocks", "psweep", "ablations", "ptime"])
     ap.add_argument("--seeds", type=int, default=None, help="seeds per method (default: the experiment's)")
     ap.add_argument("--steps", type=int, default=None, help="env steps per run, every task (default: per task)")
-    ap.add_argument("--tasks", default=None, help="comma-separated subset of the experiment's tasks")
-    ap.add_argument("--methods", default=None, help="comma-separated subset of the experiment's method labels")
+    ap.add_argument("--tasks", default=None,
+                    help="comma-separated subset of the experiment's tasks to train (the report covers all)")
+    ap.add_argument("--methods", default=None,
+                    help="comma-separated subset of the experiment's method labels to train (the report covers all)")
     ap.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2: both cores of a small machine)")
     ap.add_argument("--results", type=Path, default=None,
                     help="artifacts and report folder (default benchmarks/results/paper/<experiment>)")
@@ -159,9 +165,10 @@ def main(argv: list[str] | None = None) -> int:
         if why := cuda_missing():  # else every run of the grid would fail on it, one by one
             ap.error(f"--learner-device cuda needs a CUDA GPU, and {why}; leave it out to update on the CPU")
     tasks = [t.strip() for t in args.tasks.split(",")] if args.tasks else None
-    exp = experiments(args.seeds, args.steps, tasks)[args.experiment]
-    if tasks is not None and set(tasks) - set(exp.tasks):
-        ap.error(f"--tasks {args.tasks}: {args.experiment} runs on {', '.join(exp.tasks)}")
+    whole = experiments(args.seeds, args.steps)[args.experiment]  # what the report covers
+    if tasks is not None and set(tasks) - set(whole.tasks):
+        ap.error(f"--tasks {args.tasks}: {args.experiment} runs on {', '.join(whole.tasks)}")
+    exp = experiments(args.seeds, args.steps, tasks)[args.experiment]  # what this command trains
     if args.methods:
         labels = [m.strip() for m in args.methods.split(",")]
         known = {c.label for c in exp.cells}
@@ -213,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"paper.py {exp.name}: interrupted; the same command resumes the grid "
                   "(finished runs are kept, stopped ones continue from their checkpoints)", file=sys.stderr)
             return 130
-    report = write_experiment_report(exp, source, command, out=out, per_task_reports=exp.name != "ptime")
+    report = write_experiment_report(whole, source, command, out=out, per_task_reports=exp.name != "ptime")
     print(f"report: {report}")
     if failed:
         print(f"{len(failed)} runs failed: {', '.join(failed)}", file=sys.stderr)

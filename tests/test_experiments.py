@@ -72,11 +72,12 @@ def test_report_command_names_the_grid_and_no_paths_of_this_machine(tmp_path):
     paper = _paper()
     ns = argparse.Namespace(experiment="ablations", seeds=None, steps=None, tasks="tetris,pattern", methods=None,
                             results=paper.RESULTS / "ablations")
-    # --scratch, --jobs and --commit change no result: never quoted
-    assert paper.grid_command(ns, ns.results) == "python benchmarks/paper.py ablations --tasks tetris,pattern"
-    ns.seeds, ns.results = 2, paper.RESULTS / "elsewhere"
-    assert paper.grid_command(ns, ns.results) == ("python benchmarks/paper.py ablations --seeds 2 --tasks "
-                                                  "tetris,pattern --results benchmarks/results/paper/elsewhere")
+    # --tasks and --methods pick what to train, not what the report covers; --scratch, --jobs and
+    # --commit change no result: never quoted
+    assert paper.grid_command(ns, ns.results) == "python benchmarks/paper.py ablations"
+    ns.seeds, ns.methods, ns.results = 2, "edison", paper.RESULTS / "elsewhere"
+    assert paper.grid_command(ns, ns.results) == ("python benchmarks/paper.py ablations --seeds 2 "
+                                                  "--results benchmarks/results/paper/elsewhere")
     ns.results = tmp_path / "r"  # outside the repository: as given
     assert paper.grid_command(ns, ns.results).endswith(f"--results {tmp_path / 'r'}")
 
@@ -241,6 +242,23 @@ def test_a_dry_run_tells_the_runs_to_copy_from_the_runs_to_train(tmp_path, capsy
     assert sum(line.startswith("to run    swimmer/") for line in lines) == 12 * 3 - 1
     assert lines[-1] == "36 runs, 72,000,000 env steps: 1 to copy, 35 to run (70,000,000 env steps to train)"
     assert not (tmp_path / "psweep").exists() and not (tmp_path / "s").exists()
+
+
+def test_training_part_of_a_grid_keeps_the_other_parts_in_its_report(tmp_path, capsys):
+    # A committed Swimmer run of the main comparison; its report is then rebuilt by a command
+    # that trains (here: lists nothing to train, --report-only) another task and method alone.
+    committed = ROOT / "benchmarks" / "results" / "paper" / "main" / "swimmer" / "runs" / "edison" / "seed0"
+    results = tmp_path / "main"
+    shutil.copytree(committed, results / "swimmer" / "runs" / "edison" / "seed0")
+    summary = json.loads((committed / "summary.json").read_text())
+    assert _paper().main(["main", "--tasks", "gapcrosser", "--methods", "transform2act", "--report-only",
+                          "--results", str(results), "--scratch", str(tmp_path / "s")]) == 0
+    report = (results / "report.md").read_text()
+    assert f"python benchmarks/paper.py main --results {results}" in report and "--tasks" not in report
+    assert "Grid: 36 runs, 1 finished." in report
+    assert "## swimmer" in report and (results / "swimmer" / "report.md").is_file()
+    assert f"| edison | 1/3 | {summary['eval_return']:.3g} ± 0 |" in report
+    assert "| fixed:0.5 | 0/3 |" in report  # every method of the grid, finished or not
 
 
 def test_p_sweep_report_draws_the_fixed_p_runs_against_p_beside_the_bandit(tmp_path):
