@@ -346,9 +346,9 @@ def run_experiment(exp: Experiment, results: Path, scratch: Path, jobs: int = 2,
     todo = []
     for c in exp.cells:
         status, source = cell_status(c, results, shared)
+        if status == "to run":
+            todo.append(c)
         if status != "to copy":
-            if status == "to run":
-                todo.append(c)
             continue
         dest = copy_artifacts(source, c.result_dir(results))
         where = os.path.relpath(source, results.parent)
