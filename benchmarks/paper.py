@@ -166,9 +166,11 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--learner-device cuda needs a CUDA GPU, and {why}; leave it out to update on the CPU")
     tasks = [t.strip() for t in args.tasks.split(",")] if args.tasks else None
     whole = experiments(args.seeds, args.steps)[args.experiment]  # what the report covers
-    if tasks is not None and set(tasks) - set(whole.tasks):
-        ap.error(f"--tasks {args.tasks}: {args.experiment} runs on {', '.join(whole.tasks)}")
-    exp = experiments(args.seeds, args.steps, tasks)[args.experiment]  # what this command trains
+    exp = whole  # what this command trains: the cells of the tasks and methods asked for
+    if tasks is not None:
+        if set(tasks) - set(whole.tasks):
+            ap.error(f"--tasks {args.tasks}: {args.experiment} runs on {', '.join(whole.tasks)}")
+        exp = dataclasses.replace(exp, cells=tuple(c for c in exp.cells if c.task in tasks))
     if args.methods:
         labels = [m.strip() for m in args.methods.split(",")]
         known = {c.label for c in exp.cells}
