@@ -118,6 +118,59 @@ def test_a_sigterm_stops_the_block_as_a_ctrl_c_would_and_an_ignored_one_stays_ig
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
+_SLOW_MODULE = """
+import os, signal, time
+os.kill(os.getpid(), signal.{signal})
+deadline = time.monotonic() + 0.5
+while time.monotonic() < deadline:  # the handler runs here, inside the import
+    pass
+DONE = True
+"""
+
+
+@pytest.mark.parametrize("name", ["SIGINT", "SIGTERM"])
+def test_a_signal_that_lands_inside_an_import_stops_the_block_once_the_import_is_done(tmp_path, monkeypatch, name):
+    # Raised inside an import, the KeyboardInterrupt would leave the module half made (in a compiled
+    # module's initialisation, an ImportError instead of a Ctrl-C): it waits for the import.
+    module = f"slow_import_{name.lower()}"
+    (tmp_path / f"{module}.py").write_text(_SLOW_MODULE.format(signal=name))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        with interrupt.remembered():
+            try:
+                __import__(module)
+                imported = time.monotonic()
+                assert interrupt.pending()  # remembered while the import ran
+                time.sleep(5)
+                pytest.fail(f"{name} did not stop the block after the import")
+            except KeyboardInterrupt:
+                stopped = time.monotonic()
+        assert sys.modules[module].DONE  # the import was not cut short
+        assert stopped - imported < 1.0  # and the signal was acted on right after it
+        assert not interrupt.pending()
+        assert signal.getsignal(signal.SIGTERM) is previous
+    finally:
+        sys.modules.pop(module, None)
+
+
+def test_a_signal_that_lands_inside_an_import_is_acted_on_at_the_next_check(tmp_path, monkeypatch):
+    module = "slow_import_checked"
+    (tmp_path / f"{module}.py").write_text(_SLOW_MODULE.format(signal="SIGTERM"))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(interrupt, "RETRY_S", 60.0)  # not sent again in time: check() acts on it
+    try:
+        with interrupt.remembered():
+            __import__(module)
+            assert interrupt.pending()
+            with pytest.raises(KeyboardInterrupt):
+                interrupt.check()
+            assert interrupt.pending()  # as for any remembered one, until the block ends
+        assert sys.modules[module].DONE and not interrupt.pending()
+    finally:
+        sys.modules.pop(module, None)
+
+
 _ORPHAN = """
 import os, sys, time
 from edison.core import interrupt

@@ -14,10 +14,17 @@ checkpoint and the next, with the worker processes and the run folder's lock lef
 
 :func:`held` keeps a Ctrl-C back while a worker process is started (which must begin with SIGINT
 neither caught nor lost) and acts on it once the start is done.
+
+Neither signal interrupts an import. A ``KeyboardInterrupt`` raised while a module is being
+imported leaves it half made; in a compiled module's initialisation (matplotlib's ``ft2font``,
+first imported when a run draws its best designs) it turns into an ``ImportError`` that is no
+longer a Ctrl-C, and Python may die at exit with a fatal error. A signal that lands inside an
+import is remembered and sent again every few hundredths of a second until the import is done.
 """
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -26,16 +33,44 @@ from typing import Any, Iterator
 
 _pending = False  # a Ctrl-C arrived while remembered() was active
 _installed = False  # remembered() is active
+_deferred = 0  # a signal that landed inside an import, to be sent again (0: none)
+RETRY_S = 0.05  # how soon a signal that landed inside an import is sent again
+
+
+def _importing(frame: Any) -> bool:
+    """Whether ``frame`` (where a signal handler found the main thread) is inside an import."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _later(signum: int) -> None:
+    """Remember ``signum`` and send it again in :data:`RETRY_S` seconds, if by then it is still
+    due: neither acted on (:func:`check`) nor the block ended."""
+    global _deferred
+    _deferred = signum
+
+    def again() -> None:
+        if _installed and _deferred == signum:
+            os.kill(os.getpid(), signum)
+
+    timer = threading.Timer(RETRY_S, again)
+    timer.daemon = True
+    timer.start()
 
 
 def pending() -> bool:
     """Whether a Ctrl-C arrived (inside :func:`remembered`) and has not been acted on."""
-    return _pending
+    return _pending or bool(_deferred)
 
 
 def check() -> None:
     """Raise ``KeyboardInterrupt`` if a Ctrl-C arrived (inside :func:`remembered`): the one Python
     raised may have been dropped in a finalizer."""
+    if _deferred:  # one that landed inside an import: its handler runs here and now
+        signal.raise_signal(_deferred)
     if _pending:
         raise KeyboardInterrupt
 
@@ -58,7 +93,10 @@ def remembered() -> Iterator[None]:
     hook = sys.unraisablehook
 
     def on_sigint(signum, frame):
-        global _pending
+        global _deferred, _pending
+        if _importing(frame):
+            return _later(signum)
+        _deferred = 0
         try:
             previous(signum, frame)
         except KeyboardInterrupt:
@@ -66,8 +104,10 @@ def remembered() -> Iterator[None]:
             raise
 
     def on_sigterm(signum, frame):
-        global _pending
-        _pending = True
+        global _deferred, _pending
+        if _importing(frame):
+            return _later(signum)
+        _pending, _deferred = True, 0
         raise KeyboardInterrupt
 
     def on_unraisable(info):
@@ -80,11 +120,11 @@ def remembered() -> Iterator[None]:
     if catch_term:
         signal.signal(signal.SIGTERM, on_sigterm)
     sys.unraisablehook = on_unraisable
-    _installed, _pending = True, False
+    _installed, _pending, _deferred = True, False, 0
     try:
         yield
     finally:
-        _installed, _pending = False, False
+        _installed, _pending, _deferred = False, False, 0
         sys.unraisablehook = hook
         if catch_int:
             signal.signal(signal.SIGINT, previous)
