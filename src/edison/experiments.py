@@ -601,7 +601,8 @@ def write_experiment_report(exp: Experiment, results: Path, command: str,
                  + f"; {exp.total_steps():,} env steps in all.")
     if spent:
         lines.append("")
-        lines.append(f"Finished so far: {sum(int(r.get('env_steps', 0)) for r in spent):,} env steps and "
+        lines.append(("Finished so far" if n_fin < len(exp.cells) else "All runs")
+                     + f": {sum(int(r.get('env_steps', 0)) for r in spent):,} env steps and "
                      f"{sum(int(r.get('reeval_steps', 0)) for r in spent):,} control steps of buffer re-evaluation, "
                      f"{sum(float(r.get('wall_s', 0.0)) for r in spent) / 3600:.1f} hours of training (the runs' own "
                      "wall times summed; a run copied from another grid counts here too).")
