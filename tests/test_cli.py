@@ -216,6 +216,14 @@ def test_eval_a_given_design_file_and_bad_design_files(run_dir, tmp_path, capsys
     out = json.loads(capsys.readouterr().out)
     assert [g["description"] for g in out["given_designs"]][0] == "O O O O"
     assert out["given_designs"][1]["eval_return"] == out["top1_return"]
+    # Only the given designs: the same returns, without the run's own designs.
+    assert main(["eval", str(run_dir), "--episodes", "2", "--design", str(good),
+                 "--design", str(run_dir / "designs" / "best_1.json"), "--designs-only"]) == 0
+    only = json.loads(capsys.readouterr().out)
+    assert only["given_designs"] == out["given_designs"]
+    assert "top_designs" not in only and "eval_return" not in only and only["iteration"] == out["iteration"]
+    assert main(["eval", str(run_dir), "--designs-only"]) == 2
+    assert "--designs-only evaluates only the --design files" in err(capsys)
     bad = tmp_path / "bad.json"
     for text, needle in [("{", "not valid JSON"), (json.dumps({"blocks": [["###", "##.", "..."]] * 4}), "block 0"),
                          (json.dumps({"blocks": []}), "4 blocks")]:

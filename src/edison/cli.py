@@ -190,24 +190,24 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.episodes is not None and not 1 <= args.episodes <= 10**5:
         raise UsageError(f"--episodes must be an integer >= 1 and <= 100000 (got {args.episodes}): the episodes "
                          "each design is evaluated for; leave it out for the run's own eval_episodes")
+    if args.designs_only and not args.design:
+        raise UsageError("--designs-only evaluates only the --design files: name at least one "
+                         "(--design FILE), or leave --designs-only out to evaluate the run's own designs")
     run = load_run(args.dir, checkpoint=args.checkpoint)
     evaluator = run.make_evaluator(episodes=args.episodes)
     task = run.task
     given = [(path, _read_design(task, path)) for path in args.design]
-    metrics, design, ranked = evaluator.evaluate(run.policy, run.buffer)
-    out = {
-        "run": str(args.dir),
-        "iteration": run.iteration,
-        "env_steps": run.env_steps,
-        "episodes": evaluator.episodes,
-        **metrics,
-        "eval_design": {"description": task.describe_design(design), "design": task.design_to_json(design)},
-        "top_designs": [
+    out = {"run": str(args.dir), "iteration": run.iteration, "env_steps": run.env_steps,
+           "episodes": evaluator.episodes}
+    if not args.designs_only:
+        metrics, design, ranked = evaluator.evaluate(run.policy, run.buffer)
+        out.update(metrics)
+        out["eval_design"] = {"description": task.describe_design(design), "design": task.design_to_json(design)}
+        out["top_designs"] = [
             {"rank": i + 1, "eval_return": r.eval_return, "buffer_value": r.buffer_value, "reeval_score": r.score,
              "description": task.describe_design(r.design), "design": task.design_to_json(r.design)}
             for i, r in enumerate(ranked)
-        ],
-    }
+        ]
     if given:
         rets = evaluator.design_returns(run.policy, [d for _, d in given])
         out["given_designs"] = [
@@ -337,6 +337,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=int, default=None, help="episodes per design (default: the run's)")
     e.add_argument("--design", action="append", default=[], metavar="FILE",
                    help="also control this design (JSON, as in DIR/designs/) with the trained policy")
+    e.add_argument("--designs-only", action="store_true",
+                   help="evaluate only the --design files, not the run's own from-scratch and best designs")
     e.set_defaults(fn=cmd_eval)
 
     s = sub.add_parser("sweep", help="train every (method, seed) pair and write a report")
