@@ -130,7 +130,8 @@ def test_runner_skips_finished_runs_and_reports_partial_grids(tmp_path):
     assert (f"Finished so far: {sum(r['env_steps'] for r in both):,} env steps and "
             f"{sum(r['reeval_steps'] for r in both):,} control steps of buffer re-evaluation, {hours:.1f} hours") in report
     # A finished grid's report does not say "so far".
-    full = write_experiment_report(exp2, results, "python benchmarks/paper.py tiny", out=tmp_path / "full").read_text()
+    full = write_experiment_report(exp2, results, "python benchmarks/paper.py tiny", per_task_reports=False,
+                                   out=tmp_path / "full").read_text()
     assert "2 runs, 2 finished" in full and "All runs: " in full and "so far" not in full
     row = {line.split("|")[1].strip(): line for line in report.splitlines() if line.startswith("| ")}
     assert "| 0/1 |" in row["exploit"] and "| 1/1 |" in row["edison"]

@@ -336,7 +336,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--checkpoint", help="a specific checkpoint file (default: newest)")
     e.add_argument("--episodes", type=int, default=None, help="episodes per design (default: the run's)")
     e.add_argument("--design", action="append", default=[], metavar="FILE",
-                   help="also control this design (JSON, as in DIR/designs/) with the trained policy")
+                   help="control this design (JSON, as in DIR/designs/) with the trained policy, "
+                        "beside the run's own designs unless --designs-only")
     e.add_argument("--designs-only", action="store_true",
                    help="evaluate only the --design files, not the run's own from-scratch and best designs")
     e.set_defaults(fn=cmd_eval)
