@@ -510,7 +510,7 @@ def _p_sweep_figure(exp: Experiment, task: str, results: Path, column: str, path
         return None
     counts = sorted({len(v) for v in seeds})
     n_seeds = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
-    fig = new_figure((6.0, 4.0))
+    fig = new_figure((6.0, 4.6))
     ax = fig.add_subplot(1, 1, 1)
     # every seed's value too: with few seeds a mean hides runs that top out and runs that do not
     px = [p for p, v in zip(ps, seeds) for _ in v]
@@ -527,7 +527,8 @@ def _p_sweep_figure(exp: Experiment, task: str, results: Path, column: str, path
     ax.set_ylabel(f"final {column.replace('_', ' ')}")
     ax.set_title(f"{task}: final {column.replace('_', ' ')} against p")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
+    # below the axes: inside, "best" still covered a seed's point when the points fill the panel
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, fontsize="small")
     fig.tight_layout()
     return save_figure(fig, path)
 
